@@ -40,6 +40,28 @@ def test_limit_3_planning_carries_category_and_difficulty():
         assert "difficulty" in spec.attrs and "variant" in spec.attrs and key.seed == 7
 
 
+@skip_without_plus
+def test_a_copy_of_the_official_classification_file_fills_difficulty(tmp_path):
+    """The official file's layout, ``{suite: [{"id", "name", "category", "difficulty_level"}]}``; the
+    levels here are made up for the test (the official ones are not shipped)."""
+    import csv
+    import gzip
+    import json
+
+    from memarena.adapters.libero_plus import _main
+
+    name = CAMERA.split("/", 1)[1]
+    official = {"libero_spatial": [{"id": 1, "name": name, "category": "Camera Viewpoints", "difficulty_level": 4}],
+                "libero_goal": []}
+    (tmp_path / "tc.json").write_text(json.dumps(official))
+    out = tmp_path / "tasks.csv.gz"
+    assert _main(["--write-tasks", str(out), "--classification", str(tmp_path / "tc.json")]) == 0
+    with gzip.open(out, "rt") as f:
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    assert len(rows) == 10030
+    assert {r["task"]: r["difficulty"] for r in rows if r["difficulty"]} == {CAMERA: "4"}
+
+
 def test_variant_names_parse():
     from memarena.adapters.libero_plus import parse_variant
 

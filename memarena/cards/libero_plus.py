@@ -11,7 +11,10 @@ Where each number comes from:
       Noise 1,601, Layout 1,525, equal the paper appendix's and those of the official
       ``libero/libero/benchmark/task_classification.json`` (sylvestf/LIBERO-plus; ``PROTOCOLS.md``).
     - Difficulty: ``attrs["difficulty"]`` is ``None`` here: the official classification file (the
-      only source of the 1-3 difficulty levels) is not in the PyPI wheel. Regenerate the CSV with
+      only source of the 1-5 difficulty levels; 121 libero_goal Light tasks have none there) is not
+      in the PyPI wheel, and the levels cannot be derived: they were assigned from four models'
+      observed success rates (project page), and no rule on the name-encoded magnitudes reproduces
+      them (``adapters/libero_plus.py`` ``task_table``). Regenerate the CSV with
       ``--classification task_classification.json`` to fill it. The name-encoded magnitude of each
       perturbation (view angles, robot joint-offset norm, noise kind and severity, layout level) is
       in ``attrs["variant"]``.
