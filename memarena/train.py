@@ -20,6 +20,16 @@ Same reader architecture, same data, same optimiser, same number of steps and th
 (``episodes_per_step`` episodes x ``decisions_per_episode`` decisions) for every interface: only the
 interface differs.
 
+Masked spans. A reader that never saw a gray frame misreads a history whose evidence-free part is
+masked (``memarena probe --intervene mask:delay``). Every interface that reads pixels therefore
+trains on the same augmented data: each episode is also replayed with ``mask_variants`` random
+evidence-free spans (:func:`evidence_free_steps`; the cue tasks' frames after the cue) masked
+exactly as ``mask:A-Bs`` masks them at run time (:mod:`memarena.interventions`), and each sampled
+episode is a masked variant with probability ``mask_fraction``. The spans are drawn from ``seed``
+and the episode's file name, so the data are the same for every interface. A memory that reads
+ground truth (``symbolic-gt``) cannot be masked and trains on the plain episodes (the same count
+of optimiser steps and decisions).
+
 The checkpoint (``torch.save`` of a dict with tensors, strings and numbers only, loadable with
 ``weights_only=True``): ``state_dict`` (the interface module's weights, so ``--memory-option
 checkpoint=CKPT`` loads them into compression/recurrent), ``reader`` (the reader's weights),
@@ -41,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from .collect import episode_files, load_episode, load_privileged
-from .episode import Frame
+from .episode import EpisodeKey, Frame
 from .errors import UsageError
 from .latents import LatentSpec, heads_for, latent_for
 from .registry import MEMORY, SUITES
@@ -61,6 +71,8 @@ class TrainConfig:
     threads: int = 1
     tbptt_window: int = 4
     query_fraction: float = 0.75  # share of decisions drawn from the memory-dependent steps
+    mask_variants: int = 2  # masked replays per episode (random evidence-free spans)
+    mask_fraction: float = 0.5  # share of sampled episodes that are a masked variant
 
 
 # ---- episodes as frames ------------------------------------------------------------------------
@@ -96,6 +108,40 @@ def query_steps(ep: dict[str, Any], spec: LatentSpec) -> np.ndarray:
     if spec.kind == "continuous":
         return np.arange(n)[(steps >= 2) & (steps <= 5)]
     return np.arange(n)
+
+
+def evidence_free_steps(ep: dict[str, Any], spec: LatentSpec) -> tuple[int, int] | None:
+    """Frame indices ``[lo, hi)`` whose history frames carry no evidence of the latent, or ``None``.
+
+    Cue tasks (RememberColor): every frame after the cue (``step >= cue``: the empty table, then the
+    cubes, which all look alike whatever the cue was). Intercept: none (the ball's motion is the
+    evidence all along).
+    """
+    if spec.head != "colour9":
+        return None
+    st = json.loads(str(ep["privileged"][0])).get("state", {})
+    cue = int(np.asarray(st.get("cue_steps_per_env", 1)).reshape(-1)[0])
+    lo = int(np.searchsorted(np.asarray(ep["steps"]), cue))
+    n = len(ep["steps"])
+    return (lo, n) if lo < n else None
+
+
+def mask_spans(ep: dict[str, Any], spec: LatentSpec, count: int, seed: int, name: str) -> list[tuple[float, float]]:
+    """``count`` random evidence-free spans ``(start_s, end_s)`` (half-open, episode time), drawn from
+    ``seed`` and ``name`` alone: a start and an end frame uniformly inside :func:`evidence_free_steps`."""
+    free = evidence_free_steps(ep, spec)
+    if free is None or count < 1:
+        return []
+    lo, hi = free
+    rng = np.random.default_rng([seed, int.from_bytes(hashlib.blake2b(name.encode(), digest_size=4).digest(), "little")])
+    t = np.asarray(ep["t"], np.float64)
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    spans = []
+    for _ in range(count):
+        a = int(rng.integers(lo, hi))
+        b = int(rng.integers(a, hi)) + 1
+        spans.append((round(float(t[a]), 6), round(float(t[b - 1]) + dt / 2, 6)))
+    return spans
 
 
 def make_memory(name: str, options: dict[str, Any] | None = None, module: Any = None):
@@ -142,7 +188,11 @@ class Episode:
     query: np.ndarray | None = None  # frame indices of the memory-dependent decisions
 
 
-def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, memory_options=None) -> Episode:
+def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, memory_options=None,
+                  mask: tuple[float, float] | None = None) -> Episode:
+    """The training form of a recorded episode, its history frames in ``mask`` (seconds, half-open)
+    gray as :mod:`memarena.interventions` masks them."""
+    from . import interventions
     from .policies.compression import downsample, to_tensor
     from .policies.reader import featurize
 
@@ -151,13 +201,22 @@ def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, me
     label = spec.normalise(lab).astype(np.float32) if spec.kind == "continuous" else lab.astype(np.int64)
     n = len(ep["steps"])
     if memory_name in LEARNED:
+        import torch
+
         thumbs = to_tensor([downsample(h) for h in ep["history"]])
+        if mask is not None:
+            inside = torch.from_numpy((ep["t"] >= mask[0]) & (ep["t"] < mask[1]))
+            thumbs[inside] = interventions.GRAY / 255.0
         cur = [featurize_current(ep, i) for i in range(n)]
         return Episode(spec.task, spec, label, cur, thumbs=thumbs, ages_t=ep["t"].astype(np.float32), length=n,
                        query=query_steps(ep, spec))
     memory = make_memory(memory_name, memory_options)
+    wrap, key = None, None
+    if mask is not None:
+        wrap = interventions.parse(f"mask:{mask[0]:g}-{mask[1]:g}s")
+        key = EpisodeKey(str(ep["meta"].get("suite", "")), spec.task, int(ep["meta"]["episode_index"]), int(ep["meta"]["seed"]))
     items, bank, index = [], [], {}
-    for c in replay(memory, ep, config):
+    for c in replay(memory, ep, config, wrap=wrap, key=key):
         it = featurize(c)
         idx = []
         for f in it.frames:
@@ -184,24 +243,27 @@ def featurize_current(ep: dict[str, Any], i: int):
 # ---- learned interfaces: token paths with gradients -----------------------------------------------
 
 
-def compression_tokens(module, ep: Episode, steps: list[int]):
-    """(len(steps), 64, d) tokens of the compressor at frame indices ``steps`` (stride 1, episodes shorter
-    than the memory's capacity: the history is every frame so far), with gradients."""
+def compression_tokens(module, requests: list[tuple[Episode, list[int]]]):
+    """The compressor's tokens at frame indices ``steps`` of each ``(episode, steps)`` request, with
+    gradients: ``(sum of len(steps), 64, d)`` in request order (stride 1, episodes shorter than the
+    memory's capacity: the history is every frame so far). The frames of all requests go through the
+    encoder in one call and all histories through the resampler in one batch, so its batch
+    normalisation sees many episodes (a batch of one episode's decisions would normalise the episode,
+    and what it must remember, away)."""
     import torch
 
     from .policies.compression import time_embedding
 
-    last = max(steps) + 1
-    feats = module.encoder(ep.thumbs[:last])  # (last, 16, d)
+    lasts = [max(steps) + 1 for _, steps in requests]
+    feats = module.encoder(torch.cat([e.thumbs[:n] for (e, _), n in zip(requests, lasts, strict=True)])).split(lasts)
     seqs, masks = [], []
-    for t in steps:
-        ages = torch.from_numpy(ep.ages_t[t] - ep.ages_t[: t + 1])
-        tok = feats[: t + 1] + time_embedding(ages, module.dim)[:, None, :]
-        seqs.append(tok.reshape(-1, module.dim))
-        masks.append(torch.ones(t + 1, dtype=torch.bool))
-    x = torch.nn.utils.rnn.pad_sequence(seqs, batch_first=True)
-    m = torch.nn.utils.rnn.pad_sequence(masks, batch_first=True)
-    return module.resample(x, m)
+    for (ep, steps), f in zip(requests, feats, strict=True):
+        for t in steps:
+            ages = torch.from_numpy(ep.ages_t[t] - ep.ages_t[: t + 1])
+            seqs.append((f[: t + 1] + time_embedding(ages, module.dim)[:, None, :]).reshape(-1, module.dim))
+            masks.append(torch.ones(t + 1, dtype=torch.bool))
+    pad = torch.nn.utils.rnn.pad_sequence
+    return module.resample(pad(seqs, batch_first=True), pad(masks, batch_first=True))
 
 
 def recurrent_states(cell, eps: list[Episode], window: int, until: int | None = None):
@@ -224,8 +286,8 @@ def check_replay(memory_name: str, module, ep_raw: dict[str, Any], config: Memor
     """Max |difference| between the training token path and ``memory.read`` on one episode; raises if > atol."""
     import torch
 
+    was = module.training  # before the memory takes the module: it puts it in eval mode
     memory = make_memory(memory_name, module=module)
-    was = module.training
     module.eval()
     try:
         ctxs = replay(memory, ep_raw, config)
@@ -233,7 +295,7 @@ def check_replay(memory_name: str, module, ep_raw: dict[str, Any], config: Memor
         steps = list(range(ep.length))
         with torch.no_grad():
             if memory_name == "compression":
-                mine = compression_tokens(module, ep, steps)
+                mine = compression_tokens(module, [(ep, steps)])
                 theirs = torch.from_numpy(np.stack([c.tokens for c in ctxs]))
             else:
                 mine = recurrent_states(module, [ep], 4)[0]
@@ -301,15 +363,25 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
         params += list(module.parameters())
         err = check_replay(memory_name, module, raws[0], mcfg)
         log(f"{memory_name}: training replay matches memory.read (max |diff| {err:.1e})")
-    eps = [build_episode(r, memory_name, mcfg, memory_options) for r in raws]
-    log(f"{memory_name}: {len(eps)} episodes ({', '.join(task_names)}) replayed in {time.perf_counter() - t0:.1f}s")
+    maskable = not getattr(make_memory(memory_name, memory_options), "reads_privileged", False)
+    variants: list[list[Episode]] = []  # per recorded episode: the plain replay, then its masked replays
+    for f, r in zip(files, raws, strict=True):
+        spans = mask_spans(r, latent_for(r["meta"]["task"]), cfg.mask_variants, cfg.seed, f.name) if maskable else []
+        variants.append([build_episode(r, memory_name, mcfg, memory_options, mask=m) for m in [None, *spans]])
+    n_masked = sum(len(v) - 1 for v in variants)
+    log(f"{memory_name}: {len(variants)} episodes ({', '.join(task_names)}) and {n_masked} masked replays "
+        f"built in {time.perf_counter() - t0:.1f}s")
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
     rng = np.random.default_rng(cfg.seed)
     reader.train()
     t1 = time.perf_counter()
     for step in range(cfg.steps):
-        chosen = [eps[i] for i in rng.choice(len(eps), size=min(cfg.episodes_per_step, len(eps)), replace=False)]
+        chosen = []
+        for i in rng.choice(len(variants), size=min(cfg.episodes_per_step, len(variants)), replace=False):
+            v = variants[i]
+            masked = len(v) > 1 and rng.random() < cfg.mask_fraction
+            chosen.append(v[1 + int(rng.integers(len(v) - 1))] if masked else v[0])
         batch: list[tuple[Episode, int]] = []
         for e in chosen:  # decisions: mostly memory-dependent ones (query_steps), the rest anywhere
             k = min(cfg.decisions_per_episode, e.length)
@@ -317,11 +389,8 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
             picks = [int(rng.choice(q)) if rng.random() < cfg.query_fraction else int(rng.integers(e.length)) for _ in range(k)]
             batch += [(e, t) for t in sorted(set(picks))]
         tokens = None
-        if memory_name == "compression":
-            tokens = []
-            for e in chosen:
-                ts = [t for ee, t in batch if ee is e]  # batch is grouped by episode, in chosen's order
-                tokens += list(compression_tokens(module, e, ts))
+        if memory_name == "compression":  # batch is grouped by episode, in chosen's order
+            tokens = list(compression_tokens(module, [(e, [t for ee, t in batch if ee is e]) for e in chosen]))
         elif memory_name == "recurrent":
             states = recurrent_states(module, chosen, cfg.tbptt_window, until=max(t for _, t in batch))
             pos = {id(e): i for i, e in enumerate(chosen)}
@@ -329,7 +398,8 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
         items = [e.items[t] for e, t in batch]
         frame_feats = None
         if memory_name not in LEARNED:
-            bank = {id(e): reader.encode_frames(e.bank) for e in chosen}
+            sizes = [len(e.bank) for e in chosen]  # one encoder call: batch normalisation sees many episodes
+            bank = dict(zip(map(id, chosen), reader.encode_frames(np.concatenate([e.bank for e in chosen])).split(sizes), strict=True))
             frame_feats = [bank[id(e)][e.items[t].frame_idx] for e, t in batch]
         out = reader(items, tokens, frame_feats)
         loss = _loss(out, batch)

@@ -1,8 +1,9 @@
 """Token compression: the history compressed into exactly 64 tokens by a learned compressor.
 
-A Perceiver-style resampler: 64 learned queries cross-attend over per-frame features (16 spatial
-tokens per frame from a tiny CNN, plus a sinusoidal embedding of the frame's age in seconds), then
-a feed-forward block. The module is small (d = 64 by default), runs on a CPU and starts from
+A Perceiver-style resampler: 64 learned queries, 4 per cell of a 4x4 grid over the image,
+cross-attend over that cell's features in every frame of the history (one token per cell and frame
+from a tiny CNN, plus a sinusoidal embedding of the frame's age in seconds), then a feed-forward
+block and batch normalisation (:class:`Compressor`). The module is small (d = 64 by default), runs on a CPU and starts from
 random weights drawn with a fixed seed, so an untrained compressor is deterministic; a trained one
 loads with ``checkpoint=`` (a ``state_dict`` saved by ``torch.save``).
 
@@ -67,20 +68,31 @@ def time_embedding(ages_s: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 class FrameEncoder(nn.Module):
-    """(B, 3, 64, 64) -> (B, 16, d): three strided convolutions, 4x4 pooled, a learned position per cell."""
+    """(B, 3, 64, 64) -> (B, 16, d): one token per cell of a 4x4 grid, with a learned position per cell.
+
+    The reader's frame CNN design (:class:`policies.reader.FrameCNN`), kept spatial: inputs
+    standardised, three strided convolutions, 4x4 *max* pooling (a cue cube is 3x2 pixels at 64x64:
+    average pooling drowns it) and batch normalisation per (cell, channel) over frames, so what every
+    frame shares at a place (table, robot) does not swamp the few pixels that differ.
+    """
 
     def __init__(self, dim: int = 64):
         super().__init__()
+        self.dim = dim
         self.net = nn.Sequential(
-            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.GELU(),
-            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
-            nn.Conv2d(64, dim, 3, stride=2, padding=1), nn.GELU(),
-            nn.AdaptiveAvgPool2d(4),
+            nn.Conv2d(3, 16, 5, stride=2, padding=2), nn.GELU(),
+            nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(32, dim, 3, stride=2, padding=1), nn.GELU(),
+            nn.AdaptiveMaxPool2d(4),
         )
+        self.norm = nn.BatchNorm1d(dim * TOKENS_PER_FRAME)
         self.pos = nn.Parameter(torch.randn(TOKENS_PER_FRAME, dim) * 0.02)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x).flatten(2).transpose(1, 2) + self.pos
+        if x.shape[0] == 0:
+            return x.new_zeros(0, TOKENS_PER_FRAME, self.dim)
+        f = self.norm(self.net((x - 0.5) * 4.0).flatten(1))  # (B, d * 16), channel-major
+        return f.reshape(-1, self.dim, TOKENS_PER_FRAME).transpose(1, 2) + self.pos
 
 
 def frame_tokens(encoder: FrameEncoder, frames: torch.Tensor, ages_s: torch.Tensor, dim: int) -> torch.Tensor:
@@ -94,33 +106,51 @@ def frame_tokens(encoder: FrameEncoder, frames: torch.Tensor, ages_s: torch.Tens
 
 
 class Compressor(nn.Module):
-    """64 learned queries cross-attending over frame tokens: ``(B, N, ...) -> (B, n_tokens, d)``."""
+    """Learned queries cross-attending over frame tokens: ``(B, N, ...) -> (B, n_tokens, d)``.
+
+    The queries are split evenly over the 16 cells of the frame grid (4 per cell for 64 tokens),
+    and each cell's queries attend over that cell's tokens across the history's frames and ages.
+    A single set of queries over all ``N x 16`` tokens starts as a uniform average, in which a cue
+    a few pixels wide in a few frames weighs about 1/(16 N) and is not learned on this budget
+    (a ridge probe on such tokens at initialisation reads RememberColor3 at chance, 33%, while the
+    frame features it averages read it at 92%). Per cell it weighs about ``cue frames / N``.
+    """
 
     def __init__(self, dim: int = 64, n_tokens: int = 64, heads: int = 4):
         super().__init__()
+        if n_tokens % TOKENS_PER_FRAME:
+            raise UsageError(f"compression memory: n_tokens must be a multiple of {TOKENS_PER_FRAME} "
+                             f"(queries per cell of the frame grid), got {n_tokens}")
         self.dim, self.n_tokens = dim, n_tokens
+        self.per_cell = n_tokens // TOKENS_PER_FRAME
         self.encoder = FrameEncoder(dim)
-        self.queries = nn.Parameter(torch.randn(n_tokens, dim) * 0.02)
+        self.queries = nn.Parameter(torch.randn(TOKENS_PER_FRAME, self.per_cell, dim) * 0.02)
         self.norm_kv = nn.LayerNorm(dim)
         self.cross = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.norm_ff = nn.LayerNorm(dim)
         self.ff = nn.Sequential(nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
-        self.norm_out = nn.LayerNorm(dim)
+        # batch normalisation per (token, channel), as the reader normalises frame features: with a layer
+        # norm the tokens stay nearly constant across histories (the learned queries dominate them), and
+        # a cue the compressor did keep is too faint a difference for the reader to learn on this budget
+        self.norm_out = nn.BatchNorm1d(n_tokens * dim)
 
     def forward(self, frames: torch.Tensor, ages_s: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         return self.resample(frame_tokens(self.encoder, frames, ages_s, self.dim), mask)
 
     def resample(self, tokens: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """Cross-attention of the queries over ``(B, N*16, d)`` frame tokens (``mask``: (B, N) valid frames)."""
-        b = tokens.shape[0]
-        q = self.queries.expand(b, -1, -1)
+        """Cross-attention of each cell's queries over that cell's tokens in ``(B, N*16, d)`` frame tokens
+        (frame-major, as :func:`frame_tokens` lays them out; ``mask``: (B, N) valid frames)."""
+        b, c, k, d = tokens.shape[0], TOKENS_PER_FRAME, self.per_cell, self.dim
+        q = self.queries.expand(b, -1, -1, -1).reshape(b * c, k, d)
         if tokens.shape[1] == 0:
-            return self.norm_out(q + self.ff(self.norm_ff(q)))
-        pad = None if mask is None else ~mask.bool().repeat_interleave(TOKENS_PER_FRAME, dim=1)
-        kv = self.norm_kv(tokens)
+            q = q + self.ff(self.norm_ff(q))
+            return self.norm_out(q.reshape(b, c * k * d)).reshape(b, c * k, d)
+        n = tokens.shape[1] // c
+        kv = self.norm_kv(tokens.reshape(b, n, c, d).transpose(1, 2).reshape(b * c, n, d))
+        pad = None if mask is None else ~mask.bool().repeat_interleave(c, dim=0)
         q = q + self.cross(q, kv, kv, key_padding_mask=pad, need_weights=False)[0]
         q = q + self.ff(self.norm_ff(q))
-        return self.norm_out(q)
+        return self.norm_out(q.reshape(b, c * k * d)).reshape(b, c * k, d)
 
 
 def seeded(factory, seed: int):
@@ -206,9 +236,13 @@ class CompressionMemory(LearnedMemory):
 
     @torch.no_grad()
     def _tokens(self, now: Frame) -> np.ndarray:
-        if self.module.training:  # weights may change between reads: no caching
-            frames, ages = self.history_batch(now)
-            return self.module(frames, ages)[0].numpy()
+        if self.module.training:  # weights may change between reads: no caching; a read is inference, and
+            frames, ages = self.history_batch(now)  # one history has no batch statistics to normalise by
+            self.module.eval()
+            try:
+                return self.module(frames, ages)[0].numpy()
+            finally:
+                self.module.train()
         keys = [k for k, v in sorted(self._buf.items.items()) if v[0] != now.step]
         new = [k for k in keys if k not in self._feats]
         if new:

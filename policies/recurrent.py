@@ -1,10 +1,10 @@
-"""Recurrent state: 16 tokens carried across decisions, updated RMT-style from the new frames.
+"""Recurrent state: 16 tokens carried across decisions, updated by a gated (GRU) cell from the new frames.
 
-At each decision the state tokens (plus a learned position per slot) are concatenated with the
-tokens of the frames written since the previous decision (on the video grid ending at the current
-frame, at most ``max_new_frames``; 16 tokens per frame from the tiny CNN of
-:mod:`policies.compression`, plus the frames' ages), one pre-norm transformer layer mixes them, and
-the outputs at the state slots are the new state. Nothing else of the past is kept.
+At each decision the frames written since the previous decision (on the video grid ending at the
+current frame, at most ``max_new_frames``; 16 tokens per frame, one per cell of a 4x4 grid, from the
+frame encoder of :mod:`policies.compression`, plus the frames' ages) update the state, one token
+per cell, through a GRU cell shared by the cells (:class:`RecurrentCell`). Nothing else of the past
+is kept.
 
 Training: truncated backpropagation through time over 4 decisions. :func:`tbptt_segments` unrolls a
 sequence of decisions and detaches the state between segments of ``window`` decisions, so gradients
@@ -26,35 +26,44 @@ from memarena.errors import UsageError
 from memarena.memory import StateContext
 from memarena.suites import MemoryConfig
 
-from .compression import FrameEncoder, LearnedMemory, downsample, frame_tokens, to_tensor
+from .compression import TOKENS_PER_FRAME, FrameEncoder, LearnedMemory, downsample, frame_tokens, to_tensor
 from .native import with_token_estimate
 
 
 class RecurrentCell(nn.Module):
-    """``state (B, 16, d), frames (B, M, 3, 64, 64), ages (B, M) -> new state (B, 16, d)``."""
+    """``state (B, 16, d), frames (B, M, 3, 64, 64), ages (B, M) -> new state (B, 16, d)``.
 
-    def __init__(self, dim: int = 64, n_state: int = 16, heads: int = 4):
+    One state token per cell of the frame grid, all updated by one shared GRU cell from that cell's
+    tokens of the new frames (their mean over the ``M`` frames, ages embedded, layer-normed). The
+    gate decides per cell what to overwrite. A transformer layer over the state and the new frames'
+    tokens together starts as a near-uniform mix in which a cue a few pixels wide does not survive
+    one update at initialisation (a ridge probe reads RememberColor3 at chance from such a state
+    right after the cue), so it never gets a gradient to learn from on this budget.
+    """
+
+    def __init__(self, dim: int = 64, n_state: int = 16):
         super().__init__()
+        if n_state != TOKENS_PER_FRAME:
+            raise UsageError(f"recurrent memory: n_state must be {TOKENS_PER_FRAME} (one token per cell of the frame grid), got {n_state}")
         self.dim, self.n_state = dim, n_state
         self.encoder = FrameEncoder(dim)
         self.init_state = nn.Parameter(torch.randn(n_state, dim) * 0.02)
-        self.slot_pos = nn.Parameter(torch.randn(n_state, dim) * 0.02)
-        self.layer = nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True, norm_first=True)
-        self.norm = nn.LayerNorm(dim)
+        self.norm_in = nn.LayerNorm(dim)
+        self.gru = nn.GRUCell(dim, dim)
 
     def initial(self, batch: int = 1) -> torch.Tensor:
         return self.init_state.expand(batch, -1, -1)
 
     def forward(self, state: torch.Tensor, frames: torch.Tensor, ages_s: torch.Tensor,
                 mask: torch.Tensor | None = None) -> torch.Tensor:
-        tokens = frame_tokens(self.encoder, frames, ages_s, self.dim)
-        x = torch.cat([state + self.slot_pos, tokens], dim=1)
-        pad = None
-        if mask is not None and tokens.shape[1]:
-            valid = torch.cat([torch.ones(state.shape[0], self.n_state, dtype=torch.bool),
-                               mask.bool().repeat_interleave(tokens.shape[1] // frames.shape[1], dim=1)], dim=1)
-            pad = ~valid
-        return self.norm(self.layer(x, src_key_padding_mask=pad)[:, : self.n_state])
+        b, m = frames.shape[:2]
+        if m == 0:
+            return state
+        tokens = frame_tokens(self.encoder, frames, ages_s, self.dim).reshape(b, m, self.n_state, self.dim)
+        w = torch.ones(b, m) if mask is None else mask.float()
+        x = (tokens * w[:, :, None, None]).sum(1) / w.sum(1).clamp(min=1.0)[:, None, None]
+        h = self.gru(self.norm_in(x).reshape(b * self.n_state, self.dim), state.reshape(b * self.n_state, self.dim))
+        return h.reshape(b, self.n_state, self.dim)
 
 
 Decision = tuple[torch.Tensor, torch.Tensor]  # frames (B, M, 3, 64, 64), ages (B, M)

@@ -14,6 +14,7 @@ import pytest
 
 from memarena.cards import mikasa, rmbench, robomme
 from memarena.episode import Frame
+from memarena.errors import UsageError
 from memarena.memory import (
     FrameSetContext,
     MemoryInterface,
@@ -250,6 +251,36 @@ def test_compression_is_trainable_and_its_state_dict_loads(tmp_path):
     assert out.shape == (1, 64, 64)
     out.square().mean().backward()
     assert all(p.grad is not None for p in mem.parameters())
+
+
+def test_compression_queries_split_over_the_grid_cells_and_padding_changes_nothing():
+    with pytest.raises(UsageError, match="multiple of 16"):
+        CompressionMemory(n_tokens=60)
+    module = CompressionMemory(seed=0).module  # eval mode, as a run uses it
+    gen = torch.Generator().manual_seed(0)
+    a, b = torch.rand(1, 3, 3, 64, 64, generator=gen), torch.rand(1, 5, 3, 64, 64, generator=gen)
+    ages_a, ages_b = torch.arange(3.0)[None], torch.arange(5.0)[None]
+    padded = torch.cat([torch.cat([a, torch.zeros(1, 2, 3, 64, 64)], 1), b])
+    ages = torch.cat([torch.cat([ages_a, torch.zeros(1, 2)], 1), ages_b])
+    mask = torch.tensor([[1, 1, 1, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool)
+    with torch.no_grad():
+        both = module(padded, ages, mask)
+        assert torch.allclose(both[0], module(a, ages_a)[0], atol=1e-5)
+        assert torch.allclose(both[1], module(b, ages_b)[0], atol=1e-5)
+        assert not torch.allclose(both[0], both[1])
+
+
+def test_recurrent_state_has_one_token_per_grid_cell_and_ignores_padded_frames():
+    with pytest.raises(UsageError, match="n_state must be 16"):
+        RecurrentMemory(n_state=8)
+    cell = RecurrentMemory(seed=0).module
+    gen = torch.Generator().manual_seed(1)
+    frames = torch.rand(1, 2, 3, 64, 64, generator=gen)
+    with torch.no_grad():
+        one = cell(cell.initial(1), frames[:, :1], torch.zeros(1, 1))
+        padded = cell(cell.initial(1), torch.cat([frames[:, :1], torch.rand(1, 1, 3, 64, 64, generator=gen)], 1),
+                      torch.zeros(1, 2), torch.tensor([[True, False]]))
+    assert one.shape == (1, 16, 64) and torch.allclose(one, padded, atol=1e-6)
 
 
 def test_recurrent_state_is_16_tokens_updated_at_each_decision():

@@ -181,7 +181,45 @@ def test_training_replay_matches_memory_read_for_learned_interfaces(tmp_path):
     _synthetic_episode(tmp_path / "e.npz", 1, 7, n_frames=10)
     ep = load_episode(tmp_path / "e.npz")
     for name in ("compression", "recurrent"):
-        assert check_replay(name, make_memory(name).module, ep, SUITES.get("mikasa").memory) < 1e-4
+        module = make_memory(name).module
+        module.train()
+        assert check_replay(name, module, ep, SUITES.get("mikasa").memory) < 1e-4
+        assert module.training  # training goes on in training mode (batch statistics), not in the memory's eval mode
+
+
+def test_masked_training_spans_lie_after_the_cue_and_depend_on_seed_and_episode_only(tmp_path):
+    from memarena.collect import load_episode
+    from memarena.train import evidence_free_steps, mask_spans
+
+    _synthetic_episode(tmp_path / "e.npz", 1, 7, n_frames=16)
+    ep = load_episode(tmp_path / "e.npz")
+    cue = json.loads(str(ep["privileged"][0]))["state"]["cue_steps_per_env"]
+    assert evidence_free_steps(ep, latent_for(TASK)) == (cue, 16)
+    spans = mask_spans(ep, latent_for(TASK), 5, seed=0, name="e.npz")
+    assert len(spans) == 5 and spans == mask_spans(ep, latent_for(TASK), 5, seed=0, name="e.npz")
+    assert spans != mask_spans(ep, latent_for(TASK), 5, seed=1, name="e.npz")
+    for a, b in spans:  # never a cue frame, always at least one frame
+        inside = (ep["t"] >= a) & (ep["t"] < b)
+        assert inside.any() and not inside[:cue].any(), (a, b)
+    assert evidence_free_steps(ep, latent_for("InterceptMedium-VLA-v0")) is None  # the motion is the evidence
+
+
+def test_a_masked_training_replay_is_what_the_mask_intervention_gives_at_run_time(tmp_path):
+    from memarena.collect import load_episode
+    from memarena.interventions import GRAY
+    from memarena.train import build_episode
+
+    _synthetic_episode(tmp_path / "e.npz", 2, 9, n_frames=12)
+    ep = load_episode(tmp_path / "e.npz")
+    cfg = SUITES.get("mikasa").memory
+    span = (float(ep["t"][8]), float(ep["t"][10]))  # frames 8 and 9
+    native = build_episode(ep, "native", cfg, mask=span)
+    last = native.items[11]  # the read at the last step: frames 8, 9 gray, the rest as recorded
+    frames = native.bank[last.frame_idx]
+    gray = [bool((f == GRAY).all()) for f in frames]
+    assert gray[8] and gray[9] and sum(gray) == 2
+    learned = build_episode(ep, "compression", cfg, mask=span)
+    assert torch.all(learned.thumbs[8:10] == GRAY / 255.0) and not torch.any(learned.thumbs[[0, 7, 10]] == GRAY / 255.0)
 
 
 # ---- the shipped checkpoints --------------------------------------------------------------------
@@ -206,20 +244,18 @@ def test_shipped_native_checkpoint_reads_held_out_cues_and_masking_the_cue_break
         assert masked[task]["accuracy"] <= rows[task]["chance"] + 0.25, (task, masked[task])
 
 
-@pytest.mark.xfail(reason="known limitation of the shipped readers: they never saw gray (masked) frames in training, so "
-                          "masking even the evidence-free delay is out of distribution and breaks the read "
-                          "(0.25 vs 1.0 on RememberColor3); training with random mask spans is the fix (docs/reference.md)",
-                   strict=True)  # passing would mean the readers changed: update this mark
 @pytest.mark.skipif(not _shipped("mikasa-native.pt").exists(), reason="no shipped native checkpoint")
 def test_shipped_native_checkpoint_survives_masking_a_span_without_evidence():
     from memarena.probe import probe
 
     data = _shipped("probe/mikasa")
-    rows = {r["task"]: r for r in probe("mikasa", "native", data, tasks=["RememberColor3-VLA-v0"])["rows"]}
-    delay = {r["task"]: r for r in probe("mikasa", "native", data, intervene="mask:delay",
-                                         tasks=["RememberColor3-VLA-v0"])["rows"]}
-    for task in rows:
-        assert delay[task]["accuracy"] >= rows[task]["accuracy"] - 0.15, (task, delay[task])
+    tasks = list(SHIPPED_FLOOR)
+    rows = {r["task"]: r for r in probe("mikasa", "native", data, tasks=tasks)["rows"]}
+    delay = {r["task"]: r for r in probe("mikasa", "native", data, intervene="mask:delay", tasks=tasks)["rows"]}
+    assert set(delay) == set(tasks)
+    for task in tasks:
+        assert delay[task]["accuracy"] >= rows[task]["accuracy"] - 0.15, (task, rows[task], delay[task])
+        assert delay[task]["accuracy"] >= SHIPPED_FLOOR[task], (task, delay[task])
 
 
 @pytest.mark.skipif(not _shipped("mikasa-native.pt").exists(), reason="no shipped native checkpoint")
