@@ -111,9 +111,9 @@ class Compressor(nn.Module):
     The queries are split evenly over the 16 cells of the frame grid (4 per cell for 64 tokens),
     and each cell's queries attend over that cell's tokens across the history's frames and ages.
     A single set of queries over all ``N x 16`` tokens starts as a uniform average, in which a cue
-    a few pixels wide in a few frames weighs about 1/(16 N) and is not learned on this budget
-    (a ridge probe on such tokens at initialisation reads RememberColor3 at chance, 33%, while the
-    frame features it averages read it at 92%). Per cell it weighs about ``cue frames / N``.
+    a few pixels wide in a few frames weighs about 1/(16 N): a ridge probe on such tokens at
+    initialisation read RememberColor3 at chance (33%), against 92% from the frame features it
+    averages, and 83% from the per-cell tokens. Per cell the cue weighs about ``cue frames / N``.
     """
 
     def __init__(self, dim: int = 64, n_tokens: int = 64, heads: int = 4):
@@ -129,9 +129,9 @@ class Compressor(nn.Module):
         self.cross = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.norm_ff = nn.LayerNorm(dim)
         self.ff = nn.Sequential(nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
-        # batch normalisation per (token, channel), as the reader normalises frame features: with a layer
-        # norm the tokens stay nearly constant across histories (the learned queries dominate them), and
-        # a cue the compressor did keep is too faint a difference for the reader to learn on this budget
+        # batch normalisation per (token, channel), as the reader normalises frame features: layer-normed
+        # tokens vary little across histories (std 0.06-0.2 at magnitude 0.8: the learned queries dominate
+        # them), and a ridge probe read the cue from them only after standardising every feature itself
         self.norm_out = nn.BatchNorm1d(n_tokens * dim)
 
     def forward(self, frames: torch.Tensor, ages_s: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:

@@ -37,8 +37,8 @@ class RecurrentCell(nn.Module):
     tokens of the new frames (their mean over the ``M`` frames, ages embedded, layer-normed). The
     gate decides per cell what to overwrite. A transformer layer over the state and the new frames'
     tokens together starts as a near-uniform mix in which a cue a few pixels wide does not survive
-    one update at initialisation (a ridge probe reads RememberColor3 at chance from such a state
-    right after the cue), so it never gets a gradient to learn from on this budget.
+    one update: at initialisation a ridge probe read RememberColor3 at chance (33%) from such a
+    state right after the cue, and at 92% from this one.
     """
 
     def __init__(self, dim: int = 64, n_state: int = 16):
