@@ -10,7 +10,13 @@ segfaulting simulator, a lost node) is replaced by a fresh one and its episode i
 ``RunConfig.retries`` times (default 2, so 3 attempts); after that the episode is written as an
 ``error`` row with ``termination_reason="worker_died"`` and a ``failure_reason`` that lists every
 attempt's exit cause. If the dead worker had already written the episode's row, the row stands and
-nothing re-runs. Workers that die before they are ready, three times running, stop the run: that is
+nothing re-runs.
+
+Hung episodes. With ``RunConfig.episode_timeout_s`` (``--episode-timeout``), a worker whose episode
+runs longer than that (wall clock, from hand-out) is killed and counts as a death with the cause
+``timed out after T s``; when every attempt timed out, the error row says
+``termination_reason="timeout"``. A timeout needs a process to kill, so with it even one worker is
+a spawned process. Workers that die before they are ready, three times running, stop the run: that is
 a broken set-up, not a flaky episode.
 
 Local pool (``--workers N``, ``backend="local"``): our own loop over ``N`` spawned processes, each fed
@@ -79,7 +85,7 @@ def execute(prepared: Any) -> Iterator[Event]:
         return
     if cfg.backend == "ray":
         yield from run_ray(prepared)
-    elif cfg.workers == 1:
+    elif cfg.workers == 1 and cfg.episode_timeout_s is None:
         yield from run_in_process(prepared)
     else:
         yield from run_local_pool(prepared)
@@ -113,6 +119,13 @@ def run_in_process(prepared: Any) -> Iterator[Event]:
 
 
 # ---- retry book-keeping shared by the pool and Ray ------------------------------------------
+
+
+TIMED_OUT = "timed out after"
+
+
+def _timeout_cause(limit_s: float) -> str:
+    return f"{TIMED_OUT} {limit_s:g} s, killed"
 
 
 def _exit_cause(exitcode: int | None) -> str:
@@ -151,7 +164,9 @@ class _Retries:
 
         causes = self.causes[key.id]
         row = make_base_row(self.prepared, key, self.checkpoint_sha256)
-        row.status, row.success, row.termination_reason = results.STATUS_ERROR, False, "worker_died"
+        hung = all(c.startswith(TIMED_OUT) for c in causes)
+        row.status, row.success = results.STATUS_ERROR, False
+        row.termination_reason = "timeout" if hung else "worker_died"
         row.failure_reason = (f"worker process died running this episode {len(causes)} time(s) "
                               f"({'; '.join(causes)}); recorded as an error after {self.limit} retr"
                               f"{'y' if self.limit == 1 else 'ies'}")
@@ -237,6 +252,7 @@ class _Slot:
     ready: bool = False
     dead: bool = False
     sent_at: float = 0.0  # wall-clock time the current key was handed out
+    timed_out: bool = False  # killed for running past the episode timeout
 
 
 def run_local_pool(prepared: Any) -> Iterator[Event]:
@@ -280,6 +296,13 @@ def run_local_pool(prepared: Any) -> Iterator[Event]:
             for slot in slots:
                 waitables[slot.conn] = slot
                 waitables[slot.proc.sentinel] = slot
+            limit = prepared.config.episode_timeout_s
+            if limit is not None:  # a hung episode: kill its worker; its sentinel brings it to the death path
+                now = time.time()
+                for slot in slots:
+                    if slot.key is not None and not slot.dead and not slot.timed_out and now - slot.sent_at > limit:
+                        slot.timed_out = True
+                        slot.proc.kill()
             for obj in wait(list(waitables), timeout=1.0):
                 slot = waitables[obj]
                 if slot.dead:
@@ -312,7 +335,7 @@ def run_local_pool(prepared: Any) -> Iterator[Event]:
                 # the worker is gone
                 slot.dead = True
                 slot.proc.join(timeout=5)
-                cause = _exit_cause(slot.proc.exitcode)
+                cause = _timeout_cause(limit) if slot.timed_out and limit is not None else _exit_cause(slot.proc.exitcode)
                 slot.conn.close()
                 if not slot.ready:
                     startup_deaths += 1
@@ -485,6 +508,7 @@ def run_ray(prepared: Any) -> Iterator[Event]:
         ready: bool = False
         key: EpisodeKey | None = None
         ref: Any = None
+        sent_at: float = 0.0  # monotonic time the current key was handed out
 
     def spawn() -> Actor:
         handle = actor_cls.remote(prepared)
@@ -508,6 +532,7 @@ def run_ray(prepared: Any) -> Iterator[Event]:
                 if a.ready and a.key is None and pending:
                     a.key = pending.popleft()
                     a.ref = a.handle.run.remote(a.key)
+                    a.sent_at = time.monotonic()
             by_ref = {}
             for a in actors:
                 by_ref[a.ref if a.ready else a.ready_ref] = a
@@ -538,6 +563,11 @@ def run_ray(prepared: Any) -> Iterator[Event]:
                 _write_video(prepared, row, data)
                 _write_row(prepared, row)
                 yield Event("row", key.id, row.status, bool(row.success))
+            limit = prepared.config.episode_timeout_s
+            if limit is not None:  # a hung episode: its actor is killed like a dead one
+                now = time.monotonic()
+                dead += [(a, _timeout_cause(limit)) for a in actors if a.key is not None and now - a.sent_at > limit
+                         and all(a is not d for d, _ in dead)]
             for a, cause in dead:
                 try:
                     ray.kill(a.handle, no_restart=True)

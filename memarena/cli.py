@@ -93,6 +93,7 @@ def run(
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="Ray cluster to join (default: $RAY_ADDRESS, else a local Ray)."),
     ray_runtime_env: Optional[str] = typer.Option(None, "--ray-runtime-env", help="Ray runtime_env for the actors: JSON/YAML text or a file."),
     retries: Optional[int] = typer.Option(None, "--retries", help="Re-runs of an episode whose worker died (default 2)."),
+    episode_timeout: Optional[float] = typer.Option(None, "--episode-timeout", help="Seconds an episode may run before its worker is killed (a hung simulator); it is then retried like a dead worker (default: no limit)."),
     shard_id: Optional[int] = typer.Option(None, "--shard-id", help="Run shard I of --num-shards (keys I, I+N, ...)."),
     num_shards: Optional[int] = typer.Option(None, "--num-shards", help="Split the plan into N round-robin shards."),
     record_video: Optional[str] = typer.Option(None, "--record-video", help="none | failures | all | first:N (per task)."),
@@ -109,7 +110,8 @@ def run(
                  output=output, run_name=run_name, plugins=tuple(plugin) or None,
                  memory_options=_options(memory_option) or None, actor_options=_options(actor_option) or None,
                  adapter_options=_options(adapter_option) or None, backend=backend, ray_address=ray_address,
-                 ray_runtime_env=_runtime_env(ray_runtime_env), retries=retries, shard_id=shard_id,
+                 ray_runtime_env=_runtime_env(ray_runtime_env), retries=retries, episode_timeout_s=episode_timeout,
+                 shard_id=shard_id,
                  num_shards=num_shards, record_video=record_video)
     cfg = build_run_config(flags, config)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),

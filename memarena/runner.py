@@ -64,13 +64,14 @@ class RunConfig:
     ray_runtime_env: dict[str, Any] = field(default_factory=dict)  # over the suite's own runtime_env
     ray_actor_options: dict[str, Any] = field(default_factory=dict)  # e.g. {"num_cpus": 1, "num_gpus": 0.5}
     retries: int = 2  # re-runs of an episode whose worker died, before it becomes an error row
+    episode_timeout_s: float | None = None  # wall-clock seconds an episode may run before its worker is killed
     shard_id: int = 0
     num_shards: int = 1
     record_video: str = "none"  # none | failures | all | first:N
 
     _UNHASHED = ("workers", "output", "run_name", "resume", "retry_errors", "plugins", "progress", "backend",
-                 "ray_address", "ray_runtime_env", "ray_actor_options", "retries", "shard_id", "num_shards",
-                 "record_video")
+                 "ray_address", "ray_runtime_env", "ray_actor_options", "retries", "episode_timeout_s", "shard_id",
+                 "num_shards", "record_video")
 
     def identity(self) -> dict[str, Any]:
         """The hashed part. A server's address is where a model runs, not what it is (the model's own
@@ -170,6 +171,8 @@ def _check_execution_options(config: RunConfig) -> None:
         raise UsageError(f"--backend must be 'local' or 'ray', got {config.backend!r}")
     if config.retries < 0:
         raise UsageError(f"--retries must be at least 0, got {config.retries}")
+    if config.episode_timeout_s is not None and not config.episode_timeout_s > 0:
+        raise UsageError(f"--episode-timeout must be a positive number of seconds, got {config.episode_timeout_s}")
     if config.num_shards < 1 or not 0 <= config.shard_id < config.num_shards:
         raise UsageError(f"--shard-id must lie in [0, --num-shards) and --num-shards be >= 1, got "
                          f"--shard-id {config.shard_id} --num-shards {config.num_shards}")
@@ -247,7 +250,8 @@ def _invocation(config: RunConfig, base_name: str) -> dict[str, Any]:
     """The unhashed options a completion command (``memarena merge``) needs to re-create this run."""
     return {"output": str(config.output), "run_name": config.run_name, "base_name": base_name,
             "plugins": list(config.plugins), "workers": config.workers, "backend": config.backend,
-            "ray_address": config.ray_address, "record_video": config.record_video, "retries": config.retries}
+            "ray_address": config.ray_address, "record_video": config.record_video, "retries": config.retries,
+            "episode_timeout_s": config.episode_timeout_s}
 
 
 def _done_keys(run_dir: Path, retry_errors: bool) -> set[str]:

@@ -97,6 +97,8 @@ def run_command(manifest: dict[str, Any], shard_id: int | None = None, num_shard
             argv += ["--ray-address", inv["ray_address"]]
     if inv.get("record_video", "none") != "none":
         argv += ["--record-video", inv["record_video"]]
+    if inv.get("episode_timeout_s") is not None:
+        argv += ["--episode-timeout", f"{inv['episode_timeout_s']:g}"]
     if num_shards and num_shards > 1:
         argv += ["--shard-id", str(shard_id), "--num-shards", str(num_shards)]
     if resume:

@@ -9,6 +9,8 @@ It reuses the toy suite's frames, memory and actors; each task injects one deter
 - ``probe``: reports ``$FAULTY_PROBE``, the worker's pid and its Python in the row's ``info``.
 - ``slow``: sleeps ``$FAULTY_SLEEP`` seconds (default 0.05) per step.
 - ``noassets``: AssetsMissing at ``make`` (an infrastructure error).
+- ``hang``: hangs in its first step: episode 0 on every attempt, episode 1 on its first attempt only
+  (a marker file under ``$FAULTY_MARKERS``).
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ CARD = ProtocolCard(
     name="faulty", title="Faulty (test only)", version="1", seed_base=7000, control_hz=10.0,
     tasks=(TaskSpec("flaky", "faults", max_steps=4, episodes=20), TaskSpec("selfkill", "faults", max_steps=4, episodes=4),
            TaskSpec("alwayskill", "faults", max_steps=4, episodes=1), TaskSpec("probe", "faults", max_steps=2, episodes=2),
-           TaskSpec("slow", "faults", max_steps=4, episodes=40), TaskSpec("noassets", "faults", max_steps=4, episodes=2)),
+           TaskSpec("slow", "faults", max_steps=4, episodes=40), TaskSpec("noassets", "faults", max_steps=4, episodes=2),
+           TaskSpec("hang", "faults", max_steps=4, episodes=2)),
 )
 
 
@@ -60,6 +63,11 @@ class FaultyAdapter(toy.ToyAdapter):
             if not marker.exists():
                 marker.touch()
                 self._kill_self()
+        if self.task == "hang" and first:
+            marker = Path(os.environ["FAULTY_MARKERS"]) / key.id
+            if key.episode_index == 0 or not marker.exists():
+                marker.touch()
+                time.sleep(3600)
         if self.task == "slow":
             time.sleep(float(os.environ.get("FAULTY_SLEEP", "0.05")))
         result = super().step(action)

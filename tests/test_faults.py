@@ -86,6 +86,27 @@ def test_a_worker_that_dies_on_every_attempt_becomes_an_error_row_saying_why(tmp
 
 
 @pytest.mark.timeout(120)
+def test_a_hung_episode_is_killed_at_the_timeout_retried_and_then_recorded_as_a_timeout(tmp_path, markers):
+    started = time.time()
+    summary = run(cfg(tmp_path, tasks=("hang", "probe"), workers=1, retries=1, episode_timeout_s=1.5))
+    rows = assert_exactly_planned(summary.run_dir, ["hang", "probe"]).set_index("episode_id")
+    hung, recovered = (rows.loc[k.id] for k in make_plan(faulty.CARD, tasks=("hang",)).keys)
+    assert hung["status"] == "error" and hung["termination_reason"] == "timeout"
+    assert "2 time(s)" in hung["failure_reason"] and "timed out after 1.5 s, killed" in hung["failure_reason"]
+    assert recovered["status"] == "ok", "a hang on the first attempt only: the retry runs it"
+    assert (rows[rows["task"] == "probe"]["status"] == "ok").all()
+    assert summary.worker_deaths == 3 and summary.retried == 2 and summary.errors == 1
+    assert time.time() - started < 90  # three 1.5 s timeouts and respawns, not an hour's sleep
+
+
+def test_a_non_positive_episode_timeout_is_a_usage_error(tmp_path):
+    from memarena.errors import UsageError
+
+    with pytest.raises(UsageError, match="--episode-timeout"):
+        run(cfg(tmp_path, tasks=("probe",), episode_timeout_s=0))
+
+
+@pytest.mark.timeout(120)
 def test_workers_that_cannot_start_stop_the_run_with_the_error(tmp_path):
     started = time.time()
     with pytest.raises(WorkerFailed, match="could not start: RuntimeError: this worker's environment is broken"):

@@ -127,6 +127,21 @@ def test_ray_actors_get_the_runtime_env_and_dead_actors_are_replaced(tmp_path, r
     assert summary.worker_deaths == 2 + 2 and summary.retried == 2 + 1
 
 
+@pytest.mark.timeout(240)
+def test_a_hung_episode_on_ray_is_killed_at_the_timeout_and_recorded_as_a_timeout(tmp_path, ray_local):
+    markers = tmp_path / "markers"
+    markers.mkdir()
+    env = {"env_vars": {"FAULTY_MARKERS": str(markers)}}
+    summary = run(cfg(tmp_path, suite="faulty", tasks=("hang", "probe"), workers=2, backend="ray", ray_runtime_env=env,
+                      retries=1, episode_timeout_s=3))
+    rows = rows_of(summary).set_index("episode_id")
+    hung, recovered = (rows.loc[k.id] for k in make_plan(faulty.CARD, ("hang",)).keys)
+    assert hung["status"] == "error" and hung["termination_reason"] == "timeout"
+    assert "2 time(s)" in hung["failure_reason"] and "timed out after 3 s, killed" in hung["failure_reason"]
+    assert recovered["status"] == "ok" and (rows[rows["task"] == "probe"]["status"] == "ok").all()
+    assert summary.worker_deaths == 3 and summary.retried == 2
+
+
 def test_runtime_env_merges_the_suites_own_under_the_runs():
     spec = SimpleNamespace(runtime_env={"py_executable": "/opt/libero/bin/python", "env_vars": {"A": "1", "B": "1"}})
     prepared = SimpleNamespace(spec=spec, config=SimpleNamespace(ray_runtime_env={"env_vars": {"B": "2"}}))
@@ -205,10 +220,11 @@ def test_merge_refuses_runs_of_different_configurations(tmp_path):
 
 def test_completion_command_recreates_the_configuration_hash(tmp_path):
     config = cfg(tmp_path, memory_options={}, actor_options={"temperature": 0.5, "name": "x y"}, limit=7,
-                 shard_id=1, num_shards=2)
+                 shard_id=1, num_shards=2, episode_timeout_s=600)
     p = prepare(config)
     command = shards.run_command(results.read_manifest(p.run_dir), 1, 2)
     assert "--actor-option 'name=x y'" in command and "--actor-option temperature=0.5" in command
+    assert "--episode-timeout 600" in command
     res = subprocess.run(as_cli(command), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert len(results.read_run(p.run_dir)[0]) == len(p.keys)
