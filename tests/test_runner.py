@@ -55,6 +55,22 @@ def test_one_row_per_episode_with_real_outcomes(tmp_path):
     assert not rows["on_protocol"].any()
 
 
+def test_row_files_are_readable_as_the_umask_allows_not_only_by_their_owner(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        results._file_mode.cache_clear()
+        summary = run(cfg(tmp_path))
+        files = sorted(results.episodes_dir(summary.run_dir).glob("*.parquet")) + [summary.run_dir / "manifest.json"]
+        assert len(files) == 5
+        assert {stat.S_IMODE(f.stat().st_mode) for f in files} == {0o644}
+    finally:
+        os.umask(old)
+        results._file_mode.cache_clear()
+
+
 def test_zero_actor_fails_where_the_cue_is_not_zero(tmp_path):
     rows = rows_of(run(cfg(tmp_path, actor="zero")))
     cues = {k.id: int(k.rng("cue").integers(0, 4)) for k in make_plan(toy.CARD, tasks=("cue",)).keys}
