@@ -22,6 +22,12 @@ class Actor(Protocol):
 
     ``reads_privileged`` marks ceiling rows (oracles): only then does ``act`` receive the frame's
     ``privileged`` state. ``checkpoint_sha256`` identifies learned weights ("" where none).
+
+    An actor class may also define ``option_defaults(suite, policy, actor_options) -> dict`` with keys
+    ``"memory_options"`` and ``"actor_options"``: options the run gets where the user gave none of
+    the same name, decided at planning and hashed with the rest (the reference actor picks the
+    reader trained for the run's memory interface, and the compressor / recurrent weights it was
+    trained with).
     """
 
     name: str
@@ -49,6 +55,10 @@ class ActorBase:
     def __init__(self, suite: SuiteSpec, **options):
         self.suite = suite
         self.options = options
+
+    @classmethod
+    def option_defaults(cls, suite: SuiteSpec, policy: str, actor_options: dict) -> dict[str, dict]:
+        return {}
 
     def reset(self, key: EpisodeKey, instruction: str, action_spec: ActionSpec) -> None:
         self.key, self.instruction, self.action_spec = key, instruction, action_spec

@@ -198,6 +198,12 @@ def prepare(config: RunConfig, spec: SuiteSpec | None = None) -> Prepared:
     if config.actor is None:
         config = dataclasses.replace(config, actor=spec.default_actor)
     MEMORY.get(config.policy), ACTORS.get(config.actor)  # fail on unknown names before any work
+    defaults = getattr(ACTORS.get(config.actor), "option_defaults", None)
+    if callable(defaults):  # options the actor needs for this memory, unless the user set them
+        given = defaults(spec, config.policy, dict(config.actor_options))
+        config = dataclasses.replace(config, **{
+            field_: dict(given.get(field_, {})) | dict(getattr(config, field_))
+            for field_ in ("memory_options", "actor_options")})
     if config.intervention != "none":
         from . import interventions
 

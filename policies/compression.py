@@ -161,8 +161,15 @@ def seeded(factory, seed: int):
 
 
 def load_checkpoint(module: nn.Module, checkpoint: str | None) -> None:
+    """Loads a ``state_dict`` file, or the ``state_dict`` of a reference-reader checkpoint (a path, or
+    the file name of a shipped one)."""
     if checkpoint:
-        state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        from .actors.reference import resolve_checkpoint
+
+        path = resolve_checkpoint(checkpoint)
+        if not path.exists():
+            raise UsageError(f"memory checkpoint {checkpoint} does not exist")
+        state = torch.load(path, map_location="cpu", weights_only=True)
         module.load_state_dict(state.get("state_dict", state) if isinstance(state, dict) else state)
 
 

@@ -268,6 +268,39 @@ def test_shipped_checkpoints_are_small_and_load():
         assert loaded.meta["memory_config_hash"] and loaded.meta["config_hash"]
 
 
+@pytest.mark.skipif(not _shipped("mikasa-compression.pt").exists(), reason="no shipped compression checkpoint")
+def test_the_reference_actor_reads_with_the_reader_of_the_runs_interface_and_its_trained_weights(tmp_path):
+    """``--policy P`` with the reference actor: the reader trained for P (``current`` has its own,
+    though its context is a video), and for compression / recurrent the memory's weights from the
+    same checkpoint, named portably. What the user sets explicitly is left alone."""
+    from memarena.policies.actors.reference import ReferenceActor
+    from memarena.train import load, make_memory
+
+    spec = SUITES.get("mikasa")
+    defaults = ReferenceActor.option_defaults
+    for policy in ("compression", "recurrent"):
+        got = defaults(spec, policy, {})
+        assert got == {"actor_options": {"memory": policy}, "memory_options": {"checkpoint": f"mikasa-{policy}.pt"}}
+        memory = make_memory(policy, got["memory_options"])
+        trained = load(_shipped(f"mikasa-{policy}.pt")).module_state
+        assert all(torch.equal(v, trained[k]) for k, v in memory.state_dict().items())
+    assert defaults(spec, "current", {}) == {"actor_options": {"memory": "current"}}
+    assert defaults(spec, "native", {"memory": "native"}) == {}
+    assert defaults(spec, "compression", {"latent": "true"}) == {}  # no reader: nothing to match
+    assert defaults(spec, "compression", {"checkpoint": "mine.pt"}) == {}  # no such file: the actor says so
+    pytest.importorskip("mani_skill")
+    from memarena.runner import RunConfig, prepare
+
+    base = dict(suite="mikasa", tasks=("RememberColor3-VLA-v0",), episodes=1, output=tmp_path)
+    c = prepare(RunConfig(policy="compression", **base)).config
+    assert c.memory_options == {"checkpoint": "mikasa-compression.pt"} and c.actor_options == {"memory": "compression"}
+    mine = str(_shipped("mikasa-recurrent.pt"))
+    c = prepare(RunConfig(policy="recurrent", memory_options={"checkpoint": mine}, **base)).config
+    assert c.memory_options == {"checkpoint": mine}
+    c = prepare(RunConfig(policy="compression", actor="oracle", **base)).config
+    assert c.memory_options == {} and c.actor_options == {}
+
+
 @pytest.mark.skipif(not _shipped("mikasa-native.pt").exists(), reason="no shipped native checkpoint")
 def test_reference_actor_picks_the_shipped_checkpoint_from_the_context_type():
     """``--actor reference`` with no options (the out-of-the-box run) reads a native video with the native reader."""

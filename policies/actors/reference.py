@@ -61,6 +61,14 @@ def checkpoint_dir() -> Path:
     return Path(memarena.__file__).resolve().parent / "checkpoints"
 
 
+def resolve_checkpoint(checkpoint: str | Path) -> Path:
+    """A checkpoint path, or the file name of a shipped one (``mikasa-native.pt``)."""
+    path = Path(checkpoint)
+    if not path.exists() and (checkpoint_dir() / path).exists():
+        return checkpoint_dir() / path
+    return path
+
+
 def shipped_checkpoint(suite: str, memory: str) -> Path:
     base = SUITE_CHECKPOINTS.get(suite, suite)
     return checkpoint_dir() / f"{base}-{memory}.pt"
@@ -166,9 +174,7 @@ class ReferenceActor(ActorBase):
     def _load(self, checkpoint: str | None, memory: str | None) -> None:
         from memarena.train import load
 
-        path = Path(checkpoint) if checkpoint else shipped_checkpoint(self.suite.name, memory or "native")
-        if checkpoint and not path.exists() and (checkpoint_dir() / checkpoint).exists():
-            path = checkpoint_dir() / checkpoint
+        path = resolve_checkpoint(checkpoint) if checkpoint else shipped_checkpoint(self.suite.name, memory or "native")
         if not path.exists():
             raise UsageError(f"reference actor: no checkpoint {path}; train one with `memarena train --memory "
                              f"{memory or 'native'} --data DIR --output {path}` (docs/reference.md)")
@@ -181,6 +187,29 @@ class ReferenceActor(ActorBase):
                              f"({self.loaded.meta.get('memory_config_hash')}, suite has {memory_config_hash(self.suite.memory)})")
         if memory and self.loaded.meta.get("memory") != memory:
             raise UsageError(f"reference actor: {path} was trained for memory {self.loaded.meta.get('memory')!r}, not {memory!r}")
+
+    @classmethod
+    def option_defaults(cls, suite: Any, policy: str, actor_options: dict) -> dict[str, dict]:
+        """The reader trained for the run's memory interface, where one is shipped for the suite
+        (``--policy current`` reads with the current-frame reader, not the native one its video
+        context would pick); and a learned interface (compression, recurrent), trained jointly with
+        its reader, gets its weights from the reader's checkpoint (the file holds both), so
+        ``--policy compression`` needs no ``--memory-option checkpoint=``. Shipped checkpoints are
+        named by file name, which any installation resolves, so the configuration hash does not
+        depend on where memarena lives."""
+        from memarena.train import LEARNED
+
+        if str(actor_options.get("latent", "read")) != "read":
+            return {}
+        out: dict[str, dict] = {}
+        given = actor_options.get("checkpoint")
+        memory = str(actor_options.get("memory") or policy)
+        if not given and not actor_options.get("memory") and shipped_checkpoint(suite.name, policy).exists():
+            out["actor_options"] = {"memory": policy}
+        path = resolve_checkpoint(given) if given else shipped_checkpoint(suite.name, memory)
+        if policy in LEARNED and path.exists():  # a missing file: the actor names it when it loads
+            out["memory_options"] = {"checkpoint": str(given) if given else path.name}
+        return out
 
     def reset(self, key: EpisodeKey, instruction: str, action_spec: ActionSpec) -> None:
         super().reset(key, instruction, action_spec)
