@@ -20,7 +20,6 @@ return (``[cue / f_c, (cue+empty) / f_c)``: an empty table).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -31,16 +30,14 @@ from .episode import EpisodeKey
 from .errors import UsageError
 from .latents import latent_for
 from .registry import SUITES
-from .train import load, make_memory, query_steps, replay
+from .train import cue_phases, load, make_memory, query_steps, replay
 
 
 def resolve_spec(spec: str | None, ep: dict[str, Any], hz: float) -> str | None:
     """``mask:cue`` / ``mask:delay`` -> a concrete ``mask:A-Bs`` for this episode (other specs unchanged)."""
     if not spec or spec == "none":
         return None
-    p = json.loads(str(ep["privileged"][0])).get("state", {})
-    cue = int(np.asarray(p.get("cue_steps_per_env", 1)).reshape(-1)[0])
-    empty = int(np.asarray(p.get("empty_steps_per_env", 0)).reshape(-1)[0])
+    cue, empty = cue_phases(ep)
     out = []
     for part in spec.split("+"):
         if part.endswith(":cue"):

@@ -90,6 +90,13 @@ def episode_frames(ep: dict[str, Any], privileged: bool) -> list[Frame]:
     return frames
 
 
+def cue_phases(ep: dict[str, Any]) -> tuple[int, int]:
+    """``(cue, empty)``: the steps a cue task shows its cue, then the empty table (recorded state)."""
+    st = json.loads(str(ep["privileged"][0])).get("state", {})
+    return (int(np.asarray(st.get("cue_steps_per_env", 1)).reshape(-1)[0]),
+            int(np.asarray(st.get("empty_steps_per_env", 0)).reshape(-1)[0]))
+
+
 def query_steps(ep: dict[str, Any], spec: LatentSpec) -> np.ndarray:
     """Frame indices of the memory-dependent decisions, before the arm's own motion can give the answer away:
 
@@ -101,9 +108,7 @@ def query_steps(ep: dict[str, Any], spec: LatentSpec) -> np.ndarray:
     n = len(ep["steps"])
     steps = np.asarray(ep["steps"])
     if spec.head == "colour9":
-        st = json.loads(str(ep["privileged"][0])).get("state", {})
-        cue = int(np.asarray(st.get("cue_steps_per_env", 1)).reshape(-1)[0])
-        empty = int(np.asarray(st.get("empty_steps_per_env", 0)).reshape(-1)[0])
+        cue, empty = cue_phases(ep)
         return np.arange(n)[(steps >= cue) & (steps <= cue + empty + 1)]
     if spec.kind == "continuous":
         return np.arange(n)[(steps >= 2) & (steps <= 5)]
@@ -119,9 +124,7 @@ def evidence_free_steps(ep: dict[str, Any], spec: LatentSpec) -> tuple[int, int]
     """
     if spec.head != "colour9":
         return None
-    st = json.loads(str(ep["privileged"][0])).get("state", {})
-    cue = int(np.asarray(st.get("cue_steps_per_env", 1)).reshape(-1)[0])
-    lo = int(np.searchsorted(np.asarray(ep["steps"]), cue))
+    lo = int(np.searchsorted(np.asarray(ep["steps"]), cue_phases(ep)[0]))
     n = len(ep["steps"])
     return (lo, n) if lo < n else None
 
@@ -363,7 +366,7 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
         params += list(module.parameters())
         err = check_replay(memory_name, module, raws[0], mcfg)
         log(f"{memory_name}: training replay matches memory.read (max |diff| {err:.1e})")
-    maskable = not getattr(make_memory(memory_name, memory_options), "reads_privileged", False)
+    maskable = not getattr(MEMORY.get(memory_name), "reads_privileged", False)  # as the runner checks interventions
     variants: list[list[Episode]] = []  # per recorded episode: the plain replay, then its masked replays
     for f, r in zip(files, raws, strict=True):
         spans = mask_spans(r, latent_for(r["meta"]["task"]), cfg.mask_variants, cfg.seed, f.name) if maskable else []
