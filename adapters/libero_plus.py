@@ -51,11 +51,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from memarena.adapters.libero import SUITES, LiberoAdapter, _csv_header, _quiet_call, split_task
 
 from memarena.episode import EpisodeKey
 from memarena.errors import AssetsMissing, NotInstalled, UsageError
-
-from .libero import SUITES, LiberoAdapter, _csv_header, _quiet_call, split_task
 
 CATEGORIES = ("Camera", "Robot", "Language", "Light", "Background", "Noise", "Layout")
 NOISE_KINDS = ("motion_blur", "gaussian_blur", "zoom_blur", "fog", "glass_blur")

@@ -38,11 +38,11 @@ import re
 from typing import Any
 
 import numpy as np
+from memarena.adapters.libero import LiberoAdapter
 
+from memarena.cards.libero import CARD
 from memarena.episode import EpisodeKey, Frame
 from memarena.errors import UsageError
-
-from .libero import LiberoAdapter
 
 DIMENSIONS = ("camera", "robot", "language", "light", "background", "noise", "layout")
 SEVERITIES = (1, 2, 3)
@@ -187,8 +187,6 @@ class PerturbedLiberoAdapter(LiberoAdapter):
 
     def _resolve(self, spec: Any) -> tuple[str, np.ndarray, str]:
         self.dimension, self.severity, base = parse_task(spec.name)
-        from memarena.cards.libero import CARD
-
         return super()._resolve(CARD.task(base))
 
     def _rng(self, key: EpisodeKey) -> np.random.Generator:

@@ -256,7 +256,6 @@ class RMBenchAdapter:
     def _setup_args(self, task: str) -> dict[str, Any]:
         """``eval_policy.main``'s argument dict for ``task`` (no policy, no video, eval mode)."""
         import yaml
-
         from envs import CONFIGS_PATH
 
         ep = self._ep

@@ -23,11 +23,11 @@ import tempfile
 import time
 
 import numpy as np
-
-from memarena import results
 from memarena.adapters.mikasa import MikasaAdapter
+
 from memarena.registry import SUITES
-from memarena.runner import RunConfig, run
+from memarena.run import results
+from memarena.run.runner import RunConfig, run
 
 
 def bare_loop(suite: str, task: str, episodes: int) -> tuple[int, float]:
@@ -58,7 +58,7 @@ def bare_loop(suite: str, task: str, episodes: int) -> tuple[int, float]:
 def runner_loop(suite: str, task: str, episodes: int, actor: str, policy: str) -> tuple[int, float]:
     with tempfile.TemporaryDirectory() as out:
         summary = run(RunConfig(suite=suite, policy=policy, actor=actor, tasks=(task,), episodes=episodes + 1,
-                                output=out, progress=False))
+                                output=out))
         rows = results.read_run(summary.run_dir)[0].sort_values("episode_index")
         rows = rows[rows["episode_index"] > 0]
         return int(rows["steps"].sum()), float(rows["wall_time_s"].sum())

@@ -24,11 +24,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from memarena import wire  # noqa: E402
-from memarena.episode import Frame  # noqa: E402
-from memarena.memory import VideoContext  # noqa: E402
 from memarena.policies.actors.remote import RemoteActor  # noqa: E402
 from toy import SUITE, CueOracle, ToyAdapter  # noqa: E402
+
+from memarena.episode import Frame  # noqa: E402
+from memarena.memory import VideoContext  # noqa: E402
+from memarena.remote import wire  # noqa: E402
 
 
 def cases(frames: int, size: int) -> list[tuple[str, VideoContext, Frame]]:

@@ -5,7 +5,7 @@
     python bench/scaling.py --plan mikasa --episodes 4 --workers 2 --actor random
 
 Each configuration runs the same plan into a fresh directory; the time is the wall clock of
-``memarena.runner.run`` (worker start-up and simulator construction included: that is what a user
+``memarena.run.runner.run`` (worker start-up and simulator construction included: that is what a user
 waits for); "steady ep/s" counts rows per second between the first and the last row written, so
 it leaves start-up out. Ray is started before the clock for its row (joining an existing cluster is the use
 case), its actors start inside it. The last column says whether every EpisodeKey got the same
@@ -52,8 +52,8 @@ def main() -> None:
     ap.add_argument("--no-ray", action="store_true")
     args = ap.parse_args()
 
-    from memarena import results
-    from memarena.runner import RunConfig, run
+    from memarena.run import results
+    from memarena.run.runner import RunConfig, run
 
     problem = _mikasa_problem() if args.plan in ("auto", "mikasa") else "not asked for"
     if args.plan == "mikasa" and problem:
@@ -89,7 +89,7 @@ def main() -> None:
     reference, first_rate, first_steady = None, None, None
     with tempfile.TemporaryDirectory() as tmp:
         for name, extra in setups:
-            config = RunConfig(**base, **extra, output=Path(tmp) / name.replace(" ", "_").replace(",", ""), progress=False)
+            config = RunConfig(**base, **extra, output=Path(tmp) / name.replace(" ", "_").replace(",", ""))
             stamps: list[float] = []
             t = time.perf_counter()
             summary = run(config, on_row=lambda _s, stamps=stamps: stamps.append(time.perf_counter()))

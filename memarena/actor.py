@@ -11,9 +11,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .episode import ActionSpec, EpisodeKey, Frame
-from .memory import MemoryContext
-from .suites import SuiteSpec
+from memarena.episode import ActionSpec, EpisodeKey, Frame
+from memarena.memory import MemoryContext
+from memarena.suites import SuiteSpec
 
 
 @runtime_checkable

@@ -6,8 +6,8 @@ import importlib
 import importlib.util
 from dataclasses import dataclass
 
-from .errors import NotInstalled
-from .suites import SuiteSpec
+from memarena.errors import NotInstalled
+from memarena.suites import SuiteSpec
 
 
 @dataclass(frozen=True)

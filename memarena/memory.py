@@ -14,8 +14,8 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from .episode import Frame
-from .suites import MemoryConfig
+from memarena.episode import Frame
+from memarena.suites import MemoryConfig
 
 
 @dataclass(frozen=True)
@@ -83,6 +83,15 @@ class SymbolicContext(MemoryContext):
     kind: ClassVar[str] = "symbolic"
     objects: tuple[Mapping[str, Any], ...] = ()
     events: tuple[Mapping[str, Any], ...] = ()
+
+
+@dataclass(frozen=True)
+class FramesContext(MemoryContext):
+    """The raw frames written since the previous decision (oldest first), for a server-side memory
+    (``--policy relay`` on the client, the server's own memory reads them)."""
+
+    kind: ClassVar[str] = "frames"
+    frames: tuple[Frame, ...] = ()
 
 
 @runtime_checkable

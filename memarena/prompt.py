@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from .memory import FrameSetContext, MemoryContext, StateContext, SymbolicContext, TokenContext, VideoContext
-from .suites import MemoryConfig
-from .window import patch_timestamps, temporal_patches
+from memarena.memory import FrameSetContext, MemoryContext, StateContext, SymbolicContext, TokenContext, VideoContext
+from memarena.suites import MemoryConfig
+from memarena.window import patch_timestamps, temporal_patches
 
 PATCH = 16
 MERGE = 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import functools
 import json
 import socket
@@ -52,3 +53,8 @@ def package_versions() -> str:
 
 def host() -> str:
     return socket.gethostname()
+
+
+def now() -> str:
+    """The current UTC time, ISO 8601 to the second (``started_at``, ``finished_at``, manifests)."""
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")

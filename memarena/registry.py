@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterator
 from importlib.metadata import entry_points
 from typing import Any, Generic, TypeVar
 
-from .errors import NotInstalled, UnknownName, UsageError
+from memarena.errors import NotInstalled, UnknownName, UsageError
 
 T = TypeVar("T")
 

@@ -14,7 +14,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from .episode import EpisodeKey
+from memarena.episode import EpisodeKey
+from memarena.errors import UnknownName
 
 SuccessRule = Literal["once", "at_end"]
 
@@ -73,8 +74,6 @@ class ProtocolCard:
     source: str = ""
 
     def task(self, name: str) -> TaskSpec:
-        from .errors import UnknownName
-
         for t in self.tasks:
             if t.name == name:
                 return t
@@ -134,12 +133,38 @@ class MemoryConfig:
 
 
 @dataclass(frozen=True)
+class ReportLayout:
+    """Where a suite appears in ``memarena report``.
+
+    Attributes:
+        label: the suite's short name in figures and the leaderboard (e.g. ``"MIKASA-Robo"``).
+        order: position among suites in the leaderboard and the radar (the paper's order; lower first).
+        tables: the published tables (``results/published/columns.csv`` ids) its reproduced rows enter.
+        task_columns: per table, card task name -> published column id (tables whose leaves are tasks).
+        category_columns: per table, card category -> published column ids (leaves are categories;
+            each column's metric, e.g. TSR or CSR, comes from ``columns.csv``).
+        headline: ``(table, column)`` the suite is ranked by; ``None``: not on the leaderboard.
+    """
+
+    label: str
+    order: int = 100
+    tables: tuple[str, ...] = ()
+    task_columns: dict[str, dict[str, str]] = field(default_factory=dict)
+    category_columns: dict[str, dict[str, tuple[str, ...]]] = field(default_factory=dict)
+    headline: tuple[str, str] | None = None
+
+
+@dataclass(frozen=True)
 class SuiteSpec:
-    """A registered suite: its card, its memory configuration and its adapter's import path.
+    """A registered suite: everything memarena knows about it, in one place.
 
     ``adapter`` is a lazy ``"module:object"`` string so listing suites imports no simulator;
     ``requires`` names the Python modules the adapter needs (checked by ``memarena doctor``) and
     ``install_hint`` says how to get them. ``default_actor`` is used when ``--actor`` is not given.
+    ``oracle`` is the ``"module:object"`` of the suite's privileged ceiling actor (``--actor
+    oracle``), ``checkpoints`` the name prefix of its shipped reference checkpoints
+    (``<checkpoints>-<memory>.pt`` in :mod:`memarena.checkpoints`), ``report`` its place in the report.
+    None of these enter a hash: the card and the memory configuration are what decide a row.
     """
 
     card: ProtocolCard
@@ -149,10 +174,18 @@ class SuiteSpec:
     install_hint: str = ""
     adapter_options: dict[str, Any] = field(default_factory=dict)
     default_actor: str = "oracle"
+    oracle: str | None = None
+    checkpoints: str | None = None
+    report: ReportLayout | None = None
 
     @property
     def name(self) -> str:
         return self.card.name
+
+    @property
+    def label(self) -> str:
+        """The short name the report uses (the card's title where the suite declares no layout)."""
+        return self.report.label if self.report else self.card.title
 
 
 def _canonical(obj: Any) -> Any:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .suites import MemoryConfig
+from memarena.suites import MemoryConfig
 
 TIMESTAMP_MODES = ("window", "absolute")
 

@@ -10,16 +10,15 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import numpy as np
+from memarena.policies.base import MemoryBase
 
 from memarena.episode import Frame
 from memarena.errors import UsageError
 from memarena.memory import VideoContext
-from memarena.prompt import estimate_tokens
-from memarena.suites import MemoryConfig
 from memarena.window import TIMESTAMP_MODES, retention_span, timestamps, window_steps
 
 
-class NativeMemory:
+class NativeMemory(MemoryBase):
     """``VideoContext`` of Eq. 1.
 
     Options: ``timestamps="window"`` (window-relative, deployed default) or ``"absolute"``
@@ -32,20 +31,18 @@ class NativeMemory:
     context_kind = "video"
 
     def __init__(self, timestamps: str = "window", resolution="production"):
+        super().__init__()
         if timestamps not in TIMESTAMP_MODES:
             raise UsageError(f"native memory: timestamps must be one of {TIMESTAMP_MODES}, got {timestamps!r}")
         self.timestamp_mode = timestamps
         self.resolution = resolution
         self._frames: OrderedDict[int, np.ndarray] = OrderedDict()
         self._latest = -1
-        self.config: MemoryConfig | None = None
-        self.instruction = ""
 
-    def reset(self, instruction: str, config: MemoryConfig) -> None:
-        self.instruction, self.config = instruction, config
+    def _clear(self) -> None:
         self._frames.clear()
         self._latest = -1
-        self._span = retention_span(config.max_frames, config.stride)
+        self._span = retention_span(self.cfg.max_frames, self.cfg.stride)
 
     def write(self, frame: Frame) -> None:
         step = int(frame.step)
@@ -63,21 +60,14 @@ class NativeMemory:
                 del self._frames[s]
 
     def read(self, now: Frame) -> VideoContext:
-        cfg = self._config()
+        cfg = self.cfg
         t = int(now.step)
         steps = [s for s in window_steps(t, cfg.max_frames, cfg.stride).tolist() if s == t or s in self._frames]
         frames = np.stack([now.history_image if s == t else self._frames[s] for s in steps])
         steps_arr = np.asarray(steps, np.int64)
-        ctx = VideoContext(
-            current=dict(now.current_images),
-            proprio=now.proprio,
-            instruction=self.instruction,
-            frames=frames,
-            steps=steps_arr,
-            timestamps_s=timestamps(steps_arr, cfg.control_hz, self.timestamp_mode),
-            timestamp_mode=self.timestamp_mode,
-        )
-        return with_token_estimate(ctx, cfg, self.resolution)
+        return self.context(VideoContext, now, frames=frames, steps=steps_arr,
+                            timestamps_s=timestamps(steps_arr, cfg.control_hz, self.timestamp_mode),
+                            timestamp_mode=self.timestamp_mode)
 
     def nbytes(self) -> int:
         return int(sum(a.nbytes for a in self._frames.values()))
@@ -85,15 +75,3 @@ class NativeMemory:
     def stored_steps(self) -> list[int]:
         """Steps currently resident (for tests and the bench)."""
         return sorted(self._frames)
-
-    def _config(self) -> MemoryConfig:
-        if self.config is None:
-            raise RuntimeError(f"{type(self).__name__}.read before reset")
-        return self.config
-
-
-def with_token_estimate(ctx, config: MemoryConfig | None, resolution="production"):
-    """Returns ``ctx`` with ``token_estimate`` set by :func:`memarena.prompt.estimate_tokens`."""
-    from dataclasses import replace
-
-    return replace(ctx, token_estimate=estimate_tokens(ctx, config, resolution))

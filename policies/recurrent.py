@@ -19,15 +19,12 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
+from memarena.policies.learned import TOKENS_PER_FRAME, FrameEncoder, LearnedMemory, downsample, frame_tokens, to_tensor
 from torch import nn
 
 from memarena.episode import Frame
 from memarena.errors import UsageError
 from memarena.memory import StateContext
-from memarena.suites import MemoryConfig
-
-from .compression import TOKENS_PER_FRAME, FrameEncoder, LearnedMemory, downsample, frame_tokens, to_tensor
-from .native import with_token_estimate
 
 
 class RecurrentCell(nn.Module):
@@ -105,12 +102,11 @@ class RecurrentMemory(LearnedMemory):
         self._state: torch.Tensor | None = None
         self._pending: deque = deque()
 
-    def reset(self, instruction: str, config: MemoryConfig) -> None:
-        self.instruction, self.config = instruction, config
+    def _clear(self) -> None:
         with torch.no_grad():
             self._state = self.module.initial(1).clone()
         # frames since the last decision that can still be picked: max_new_frames on the grid
-        self._pending = deque(maxlen=(self.max_new_frames - 1) * config.stride + 1)
+        self._pending = deque(maxlen=(self.max_new_frames - 1) * self.cfg.stride + 1)
 
     def write(self, frame: Frame) -> None:
         if self._pending and self._pending[-1][0] == frame.step:
@@ -119,7 +115,7 @@ class RecurrentMemory(LearnedMemory):
 
     def new_frames(self, now: Frame) -> list[tuple[int, float, np.ndarray]]:
         """Pending frames on the grid ending at ``now`` (oldest first), the current frame last."""
-        s = self._cfg().stride
+        s = self.cfg.stride
         picked = [p for p in self._pending if p[0] < now.step and (now.step - p[0]) % s == 0]
         picked = picked[-(self.max_new_frames - 1):] if self.max_new_frames > 1 else []
         return picked + [(now.step, now.t, downsample(now.history_image))]
@@ -131,9 +127,7 @@ class RecurrentMemory(LearnedMemory):
         ages = torch.tensor([now.t - p[1] for p in new], dtype=torch.float32)[None]
         self._state = self.module(self._state, frames, ages)
         self._pending.clear()
-        ctx = StateContext(current=dict(now.current_images), proprio=now.proprio, instruction=self.instruction,
-                           state=self._state[0].numpy().astype(np.float32).copy())
-        return with_token_estimate(ctx, self._cfg())
+        return self.context(StateContext, now, state=self._state[0].numpy().astype(np.float32).copy())
 
     def nbytes(self) -> int:
         state = 0 if self._state is None else self._state.numel() * self._state.element_size()

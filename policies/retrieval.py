@@ -23,13 +23,11 @@ from __future__ import annotations
 import hashlib
 
 import numpy as np
+from memarena.policies.base import MemoryBase
 
 from memarena.episode import Frame
 from memarena.errors import UsageError
 from memarena.memory import FrameSetContext
-from memarena.suites import MemoryConfig
-
-from .native import with_token_estimate
 
 
 def uniform_targets(n: int, k: int) -> np.ndarray:
@@ -77,7 +75,7 @@ class DoublingBuffer:
         return evicted
 
 
-class RetrievalMemory:
+class RetrievalMemory(MemoryBase):
     name = "retrieval"
     reads_privileged = False
     context_kind = "frameset"
@@ -87,9 +85,8 @@ class RetrievalMemory:
             raise UsageError(f"retrieval memory: mode must be 'uniform' or 'similarity', got {mode!r}")
         if k < 1 or capacity < max(2, k):
             raise UsageError(f"retrieval memory: need k >= 1 and capacity >= max(2, k), got k={k}, capacity={capacity}")
+        super().__init__()
         self.k, self.capacity, self.mode, self.resolution = int(k), int(capacity), mode, resolution
-        self.config: MemoryConfig | None = None
-        self.instruction = ""
         self._clear()
 
     def _clear(self) -> None:
@@ -97,10 +94,6 @@ class RetrievalMemory:
         self._buf = DoublingBuffer(self.capacity)
         self._thumbs: dict[int, np.ndarray] = {}
         self._last: tuple[int, np.ndarray] | None = None
-
-    def reset(self, instruction: str, config: MemoryConfig) -> None:
-        self.instruction, self.config = instruction, config
-        self._clear()
 
     def write(self, frame: Frame) -> None:
         i = self._n
@@ -129,8 +122,7 @@ class RetrievalMemory:
         return out
 
     def read(self, now: Frame) -> FrameSetContext:
-        if self.config is None:
-            raise RuntimeError("RetrievalMemory.read before reset")
+        self.cfg  # noqa: B018 - raises before reset
         resident = self.resident()
         if not resident:
             resident = {0: now.history_image}
@@ -147,9 +139,7 @@ class RetrievalMemory:
             top = np.argsort(-(thumbs @ q), kind="stable")[: self.k]
             frames = np.stack([resident[ids[j]] for j in sorted(top)])
             ordered = True
-        ctx = FrameSetContext(current=dict(now.current_images), proprio=now.proprio, instruction=self.instruction,
-                              frames=frames, ordered=ordered)
-        return with_token_estimate(ctx, self.config, self.resolution)
+        return self.context(FrameSetContext, now, frames=frames, ordered=ordered)
 
     def nbytes(self) -> int:
         arrays = list(self.resident().values()) + list(self._thumbs.values())

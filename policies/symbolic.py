@@ -33,13 +33,12 @@ from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from memarena.policies.base import MemoryBase
 
 from memarena.episode import Frame
 from memarena.errors import UsageError
 from memarena.memory import SymbolicContext
-from memarena.suites import MemoryConfig
-
-from .native import with_token_estimate
+from memarena.registry import load_object
 
 POSITION_KEYS = ("position", "pos", "xyz", "p")
 MAX_ARRAY = 64
@@ -239,7 +238,7 @@ class ColourBlobWriter:
         return objects, []
 
 
-class SymbolicMemory:
+class SymbolicMemory(MemoryBase):
     """A schema store written by a :class:`SymbolicWriter` (default: :class:`ColourBlobWriter`).
 
     Options: ``writer`` (an instance or ``"module:object"`` path of a writer class),
@@ -258,10 +257,9 @@ class SymbolicMemory:
 
     def __init__(self, writer: SymbolicWriter | str | None = None, max_events: int = 1024,
                  move_threshold: float | None | str = "default", event_keys: tuple[str, ...] = ("task_cue", "oracle_info")):
+        super().__init__()
         self.event_keys = tuple(event_keys)
         if isinstance(writer, str):
-            from memarena.registry import load_object
-
             writer = load_object(writer)()
         self.writer = writer if writer is not None else self.default_writer()
         if not isinstance(self.writer, SymbolicWriter):
@@ -270,16 +268,13 @@ class SymbolicMemory:
             raise UsageError(f"{self.name}: max_events must be >= 1, got {max_events}")
         self.max_events = int(max_events)
         self.move_threshold = self.default_move_threshold if move_threshold == "default" else move_threshold
-        self.config: MemoryConfig | None = None
-        self.instruction = ""
         self._objects: dict[str, dict[str, Any]] = {}
         self._events: deque = deque(maxlen=self.max_events)
 
     def default_writer(self) -> SymbolicWriter:
         return ColourBlobWriter()
 
-    def reset(self, instruction: str, config: MemoryConfig) -> None:
-        self.instruction, self.config = instruction, config
+    def _clear(self) -> None:
         self._objects = {}
         self._events = deque(maxlen=self.max_events)
         self.writer.reset()
@@ -324,16 +319,13 @@ class SymbolicMemory:
                         ev.get("attribute"), plain(ev.get("value")))
 
     def read(self, now: Frame) -> SymbolicContext:
-        if self.config is None:
-            raise RuntimeError(f"{type(self).__name__}.read before reset")
+        self.cfg  # noqa: B018 - raises before reset
         objects = tuple(
             {**o, "attributes": dict(o["attributes"]), "position": None if o["position"] is None else list(o["position"])}
             for o in self._objects.values()
         )
         events = tuple(dict(e) for e in self._events)
-        ctx = SymbolicContext(current=dict(now.current_images), proprio=now.proprio, instruction=self.instruction,
-                              objects=objects, events=events)
-        return with_token_estimate(ctx, self.config)
+        return self.context(SymbolicContext, now, objects=objects, events=events)
 
     def nbytes(self) -> int:
         import sys

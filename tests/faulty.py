@@ -24,8 +24,9 @@ import time
 from pathlib import Path
 
 import toy  # noqa: F401 - registers toy-last, toy-oracle
-from memarena.errors import AssetsMissing
+
 from memarena.actor import ActorBase
+from memarena.errors import AssetsMissing
 from memarena.registry import ACTORS, SUITES
 from memarena.suites import ProtocolCard, SuiteSpec, TaskSpec
 

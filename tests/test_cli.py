@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from memarena import results
+from memarena.run import results
 
 MEMARENA = [sys.executable, "-m", "memarena"]
 TOY = ["--plugin", "toy", "--policy", "toy-last"]

@@ -12,22 +12,22 @@ import sys
 import time
 from pathlib import Path
 
+import faulty
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-import faulty
-from memarena import results
-from memarena.backends import WorkerFailed
-from memarena.plan import make_plan
-from memarena.runner import ResultsWriteError, RunConfig, run
+from memarena.run import results
+from memarena.run.backends import WorkerFailed
+from memarena.run.plan import make_plan
+from memarena.run.runner import ResultsWriteError, RunConfig, run
 
 MEMARENA = [sys.executable, "-m", "memarena"]
 FAULTY = ["--suite", "faulty", "--plugin", "faulty", "--policy", "toy-last", "--actor", "random"]
 
 
 def cfg(tmp_path, **kw) -> RunConfig:
-    base = dict(suite="faulty", policy="toy-last", actor="random", output=tmp_path / "runs", progress=False,
+    base = dict(suite="faulty", policy="toy-last", actor="random", output=tmp_path / "runs",
                 plugins=("faulty",))
     return RunConfig(**(base | kw))
 

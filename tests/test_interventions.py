@@ -8,9 +8,9 @@ import pytest
 from memarena.cards import robomme
 from memarena.episode import EpisodeKey, Frame
 from memarena.errors import UsageError
-from memarena.interventions import GRAY, IntervenedMemory, parse, save_donor
 from memarena.memory import VideoContext
 from memarena.registry import MEMORY
+from memarena.run.interventions import GRAY, IntervenedMemory, parse, save_donor
 from memarena.window import window_steps
 
 CFG = robomme.MEMORY  # 20 Hz, K = 120, s = 10

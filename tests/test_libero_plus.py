@@ -10,7 +10,7 @@ import pytest
 
 from memarena.cards.libero_plus import CARD, CATEGORIES, COUNTS, SUITE
 from memarena.errors import AssetsMissing
-from memarena.plan import make_plan
+from memarena.run.plan import make_plan
 
 HAVE_PLUS = all(importlib.util.find_spec(m) is not None for m in ("liberoplus", "robosuite", "torch"))
 skip_without_plus = pytest.mark.skipif(not HAVE_PLUS, reason="LIBERO-Plus not installed (bash scripts/install/libero.sh)")

@@ -446,7 +446,7 @@ def test_example_package_installs_and_registers(tmp_path):
                                 timeout=120, env={**os.environ, "COLUMNS": "200"})
             assert "example-lastk" in ls.stdout, ls.stdout + ls.stderr
         have_sim = importlib.util.find_spec("mani_skill") is not None and (ROOT / "adapters" / "mikasa.py").exists()
-        if not (have_sim and cli and importlib.util.find_spec("memarena.runner") is not None):
+        if not (have_sim and cli and importlib.util.find_spec("memarena.run.runner") is not None):
             pytest.skip("registered; the MIKASA run needs mani_skill, adapters/mikasa.py and the CLI runner")
         # the scripted oracle where it is installed, else the zero actor: either way the plug-in runs end to end
         probe = subprocess.run([sys.executable, "-c", "from memarena.registry import ACTORS; ACTORS.get('oracle')"],

@@ -34,6 +34,7 @@ def registered() -> dict[str, int]:
 @pytest.fixture(scope="module")
 def adapter():
     from memarena.adapters.mikasa import MikasaAdapter
+
     from memarena.registry import SUITES
 
     a = MikasaAdapter(SUITES.get("mikasa"))
@@ -59,6 +60,7 @@ def test_cards_match_the_registered_envs(registered):
 
 def test_action_spec_per_control_mode():
     from memarena.adapters.mikasa import MikasaAdapter
+
     from memarena.errors import UnknownName
     from memarena.registry import SUITES
 
@@ -71,6 +73,7 @@ def test_action_spec_per_control_mode():
 
 def test_shell_game_without_ycb_is_a_clear_assets_error(adapter):
     from memarena.adapters.mikasa import missing_assets
+
     from memarena.errors import AssetsMissing
 
     if missing_assets("ShellGameTouch-VLA-v0") is None:
@@ -114,12 +117,12 @@ def test_real_frames_render_and_carry_the_answer(adapter, tmp_path):
 
 
 def test_oracle_succeeds_and_zero_fails_on_the_same_key(tmp_path):
-    from memarena import results
-    from memarena.runner import RunConfig, run
+    from memarena.run import results
+    from memarena.run.runner import RunConfig, run
 
     rows = {}
     for actor in ("oracle", "zero"):
-        summary = run(RunConfig(suite="mikasa", actor=actor, tasks=(TASK,), episodes=1, output=tmp_path, progress=False))
+        summary = run(RunConfig(suite="mikasa", actor=actor, tasks=(TASK,), episodes=1, output=tmp_path))
         rows[actor] = results.read_run(summary.run_dir)[0].iloc[0]
     oracle, zero = rows["oracle"], rows["zero"]
     assert oracle["episode_id"] == zero["episode_id"] and oracle["seed"] == 4242424242

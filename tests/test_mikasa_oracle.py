@@ -9,9 +9,6 @@ import importlib.util
 
 import numpy as np
 import pytest
-
-from memarena.episode import ActionSpec, EpisodeKey, Frame
-from memarena.errors import UsageError
 from memarena.policies.actors.oracle_mikasa import (
     MikasaOracle,
     ee_action,
@@ -20,6 +17,9 @@ from memarena.policies.actors.oracle_mikasa import (
     wrap,
     yaw_of,
 )
+
+from memarena.episode import ActionSpec, EpisodeKey, Frame
+from memarena.errors import UsageError
 from memarena.registry import SUITES
 
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # the Panda TCP pointing down, x axis along world x
@@ -149,11 +149,11 @@ def test_grab_comes_down_over_the_ball_then_closes_and_stops():
 @pytest.mark.skipif(importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None,
                     reason="mani_skill / mikasa-robo-suite not installed (bash scripts/setup.sh installs them)")
 def test_oracle_takes_the_cube_there_and_back_on_a_real_env(tmp_path):
-    from memarena import results
-    from memarena.runner import RunConfig, run
+    from memarena.run import results
+    from memarena.run.runner import RunConfig, run
 
     summary = run(RunConfig(suite="mikasa-vla", actor="oracle", tasks=("TakeItBack-VLA-v0",), episodes=1,
-                            output=tmp_path, progress=False))
+                            output=tmp_path))
     row = results.read_run(summary.run_dir)[0].iloc[0]
     assert row["status"] == results.STATUS_OK and bool(row["success"]) and row["steps"] < 60
 

@@ -11,8 +11,8 @@ import shutil
 import pandas as pd
 import pytest
 
-from memarena.published import (
-    SUITES,
+from memarena.report.layouts import published_suites
+from memarena.report.published import (
     Disagreement,
     audit_averages,
     default_path,
@@ -185,7 +185,7 @@ def test_missing_cells_are_the_papers_dashes(df):
 
 
 def test_suites_and_row_metadata(df):
-    assert set(df["suite"]) == set(SUITES)
+    assert set(df["suite"]) == set(published_suites())
     ref = set(df.loc[df["reference_only"], "method"])
     assert ref == {"Human Performance", "SimpleSG+GT VLM", "GroundSG+GT VLM", "Ground truth (oracle)", "GMP"}
     assert cell(df, "tab:rmbench", "DP", "Obs&PU")["group"] == "One specialist model per task"

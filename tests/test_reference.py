@@ -25,7 +25,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from memarena.episode import ActionSpec, EpisodeKey, Frame  # noqa: E402
-from memarena.latents import latent_for  # noqa: E402
+from memarena.reference.latents import latent_for  # noqa: E402
 from memarena.registry import SUITES  # noqa: E402
 
 TASK = "RememberColor3-VLA-v0"
@@ -62,8 +62,9 @@ def _actor(task: str):
 
 
 def test_touch_executor_follows_the_predicted_latent_not_the_true_one():
-    from memarena.latents import ANSWER_KEYS
     from memarena.policies.actors.reference import executor_view
+
+    from memarena.reference.latents import ANSWER_KEYS
 
     spec = latent_for(TASK)
     p = _touch_privileged(true_k=0)
@@ -156,8 +157,8 @@ def _synthetic_episode(path: Path, k: int, seed: int, n_frames: int = 16) -> Non
 
 
 def test_native_reader_beats_chance_on_held_out_synthetic_cues(tmp_path):
-    from memarena.probe import probe
-    from memarena.train import TrainConfig, train
+    from memarena.reference.probe import probe
+    from memarena.reference.train import TrainConfig, train
 
     train_dir, held_out = tmp_path / "train", tmp_path / "held_out"
     train_dir.mkdir(), held_out.mkdir()
@@ -175,8 +176,8 @@ def test_native_reader_beats_chance_on_held_out_synthetic_cues(tmp_path):
 
 
 def test_training_replay_matches_memory_read_for_learned_interfaces(tmp_path):
-    from memarena.collect import load_episode
-    from memarena.train import check_replay, make_memory
+    from memarena.reference.collect import load_episode
+    from memarena.reference.train import check_replay, make_memory
 
     _synthetic_episode(tmp_path / "e.npz", 1, 7, n_frames=10)
     ep = load_episode(tmp_path / "e.npz")
@@ -188,8 +189,8 @@ def test_training_replay_matches_memory_read_for_learned_interfaces(tmp_path):
 
 
 def test_masked_training_spans_lie_after_the_cue_and_depend_on_seed_and_episode_only(tmp_path):
-    from memarena.collect import load_episode
-    from memarena.train import evidence_free_steps, mask_spans
+    from memarena.reference.collect import load_episode
+    from memarena.reference.train import evidence_free_steps, mask_spans
 
     _synthetic_episode(tmp_path / "e.npz", 1, 7, n_frames=16)
     ep = load_episode(tmp_path / "e.npz")
@@ -205,9 +206,9 @@ def test_masked_training_spans_lie_after_the_cue_and_depend_on_seed_and_episode_
 
 
 def test_a_masked_training_replay_is_what_the_mask_intervention_gives_at_run_time(tmp_path):
-    from memarena.collect import load_episode
-    from memarena.interventions import GRAY
-    from memarena.train import build_episode
+    from memarena.reference.collect import load_episode
+    from memarena.reference.train import build_episode
+    from memarena.run.interventions import GRAY
 
     _synthetic_episode(tmp_path / "e.npz", 2, 9, n_frames=12)
     ep = load_episode(tmp_path / "e.npz")
@@ -226,14 +227,14 @@ def test_a_masked_training_replay_is_what_the_mask_intervention_gives_at_run_tim
 
 
 def _shipped(name: str) -> Path:
-    from memarena.policies.actors.reference import checkpoint_dir
+    from memarena.checkpoints import checkpoint_dir
 
     return checkpoint_dir() / name
 
 
 @pytest.mark.skipif(not _shipped("mikasa-native.pt").exists(), reason="no shipped native checkpoint")
 def test_shipped_native_checkpoint_reads_held_out_cues_and_masking_the_cue_breaks_it():
-    from memarena.probe import probe
+    from memarena.reference.probe import probe
 
     data = _shipped("probe/mikasa")
     rows = {r["task"]: r for r in probe("mikasa", "native", data)["rows"]}
@@ -246,7 +247,7 @@ def test_shipped_native_checkpoint_reads_held_out_cues_and_masking_the_cue_break
 
 @pytest.mark.skipif(not _shipped("mikasa-native.pt").exists(), reason="no shipped native checkpoint")
 def test_shipped_native_checkpoint_survives_masking_a_span_without_evidence():
-    from memarena.probe import probe
+    from memarena.reference.probe import probe
 
     data = _shipped("probe/mikasa")
     tasks = list(SHIPPED_FLOOR)
@@ -260,7 +261,7 @@ def test_shipped_native_checkpoint_survives_masking_a_span_without_evidence():
 
 @pytest.mark.skipif(not _shipped("mikasa-native.pt").exists(), reason="no shipped native checkpoint")
 def test_shipped_checkpoints_are_small_and_load():
-    from memarena.train import load
+    from memarena.reference.train import load
 
     for path in sorted(_shipped("").glob("mikasa-*.pt")):
         assert path.stat().st_size < 2_500_000, path
@@ -274,7 +275,8 @@ def test_the_reference_actor_reads_with_the_reader_of_the_runs_interface_and_its
     though its context is a video), and for compression / recurrent the memory's weights from the
     same checkpoint, named portably. What the user sets explicitly is left alone."""
     from memarena.policies.actors.reference import ReferenceActor
-    from memarena.train import load, make_memory
+
+    from memarena.reference.train import load, make_memory
 
     spec = SUITES.get("mikasa")
     defaults = ReferenceActor.option_defaults
@@ -289,7 +291,7 @@ def test_the_reference_actor_reads_with_the_reader_of_the_runs_interface_and_its
     assert defaults(spec, "compression", {"latent": "true"}) == {}  # no reader: nothing to match
     assert defaults(spec, "compression", {"checkpoint": "mine.pt"}) == {}  # no such file: the actor says so
     pytest.importorskip("mani_skill")
-    from memarena.runner import RunConfig, prepare
+    from memarena.run.runner import RunConfig, prepare
 
     base = dict(suite="mikasa", tasks=("RememberColor3-VLA-v0",), episodes=1, output=tmp_path)
     c = prepare(RunConfig(policy="compression", **base)).config
@@ -304,9 +306,10 @@ def test_the_reference_actor_reads_with_the_reader_of_the_runs_interface_and_its
 @pytest.mark.skipif(not _shipped("mikasa-native.pt").exists(), reason="no shipped native checkpoint")
 def test_reference_actor_picks_the_shipped_checkpoint_from_the_context_type():
     """``--actor reference`` with no options (the out-of-the-box run) reads a native video with the native reader."""
-    from memarena.collect import load_episode
     from memarena.policies.actors.reference import ReferenceActor
-    from memarena.train import make_memory, query_steps, replay
+
+    from memarena.reference.collect import load_episode
+    from memarena.reference.train import make_memory, query_steps, replay
 
     path = sorted(_shipped("probe/mikasa").glob("RememberColor3-VLA-v0__*.npz"))[0]
     ep = load_episode(path)

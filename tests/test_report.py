@@ -9,12 +9,13 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from memarena import report_tables as rt
 from memarena.cards import libero, libero_plus, mikasa, rmbench, robomemarena, robomme
-from memarena.paired import newcombe_paired_interval, paired_differences
-from memarena.published import load_columns, load_published
-from memarena.report import render_report
-from memarena.results import EpisodeRow, write_row
+from memarena.report import layouts
+from memarena.report import tables as rt
+from memarena.report.paired import newcombe_paired_interval, paired_differences
+from memarena.report.published import load_columns, load_published
+from memarena.report.render import render_report
+from memarena.run.results import EpisodeRow, write_row
 
 TABLES = ("rmbench", "swa-results", "robomme", "robomme-full", "mikasa", "robomemarena", "libero", "liberoplus",
           "liberoplus-breakdown", "liberoplus-noise", "real-world", "real-world-configs")
@@ -128,7 +129,7 @@ def test_leaderboard_from_published_alone(published_only):
 def test_every_card_task_maps_onto_a_published_task_column(table, card):
     cols = load_columns()
     task_cols = set(cols.loc[(cols["table"] == table) & (cols["column_kind"] == "task"), "column"])
-    mapping = rt.TASK_COLUMNS[table]
+    mapping = layouts.task_columns()[table]
     assert set(mapping) == {t.name for t in card.tasks}
     assert set(mapping.values()) == task_cols
 
@@ -138,16 +139,16 @@ def test_every_card_task_maps_onto_a_published_task_column(table, card):
 def test_every_card_category_maps_onto_published_category_columns(table, card):
     cols = load_columns()
     cat_cols = set(cols.loc[(cols["table"] == table) & (cols["column_kind"] == "category"), "column"])
-    mapping = rt.CATEGORY_COLUMNS[table]
+    mapping = layouts.category_columns()[table]
     assert set(mapping) == {t.category for t in card.tasks}
     assert {c for v in mapping.values() for c in v} == cat_cols
 
 
 def test_mikasa_env_ids_map_to_the_paper_columns():
-    assert rt.TASK_COLUMNS["tab:mikasa"]["RememberColor3-VLA-v0"] == "RC-3"
-    assert rt.TASK_COLUMNS["tab:mikasa"]["ShellGameTouch-VLA-v0"] == "ShellGame"
-    assert rt.TASK_COLUMNS["tab:rmbench"]["place_block_mat"] == "Place-Mat"
-    assert rt.CATEGORY_COLUMNS["tab:libero"]["libero_10"] == ("Long",)
+    assert layouts.task_columns()["tab:mikasa"]["RememberColor3-VLA-v0"] == "RC-3"
+    assert layouts.task_columns()["tab:mikasa"]["ShellGameTouch-VLA-v0"] == "ShellGame"
+    assert layouts.task_columns()["tab:rmbench"]["place_block_mat"] == "Place-Mat"
+    assert layouts.category_columns()["tab:libero"]["libero_10"] == ("Long",)
 
 
 # ------------------------------------------------------------------------------ reproduced rows
@@ -339,7 +340,7 @@ def test_latex_is_ascii_and_compiles_when_pdflatex_is_installed(reproduced, tmp_
 
 
 def test_report_carries_the_controlled_comparison_with_n_and_intervals(tmp_path):
-    from memarena.report import render_report
+    from memarena.report.render import render_report
 
     render_report([tmp_path / "no-runs"], tmp_path / "rep")
     text = (tmp_path / "rep" / "comparison.md").read_text()

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from memarena.cards import mikasa
-from memarena.report import render_report
-from memarena.results import EpisodeRow, write_row
+from memarena.report.render import render_report
+from memarena.run.results import EpisodeRow, write_row
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (Debian: apt-get install -y chromium)")

@@ -9,8 +9,8 @@ import json
 
 import numpy as np
 import pytest
-
 from memarena.adapters import rmbench as adapter
+
 from memarena.cards.rmbench import CARD, ROOT_ENV, SUITE
 from memarena.errors import NotInstalled, RenderingUnavailable, UsageError
 

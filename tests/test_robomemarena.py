@@ -11,8 +11,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-
 from memarena.adapters import robomemarena as adapter
+
 from memarena.cards.robomemarena import CARD, ROOT_ENV, STAGES, SUITE
 from memarena.errors import NotInstalled
 

@@ -10,8 +10,8 @@ import textwrap
 
 import numpy as np
 import pytest
-
 from memarena.adapters import robomme as adapter
+
 from memarena.cards.robomme import CARD, CATEGORIES, STICK_TASKS, SUITE
 from memarena.errors import NotInstalled
 

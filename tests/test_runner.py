@@ -6,16 +6,16 @@ import dataclasses
 
 import pandas as pd
 import pytest
-
 import toy
-from memarena import results
+
 from memarena.errors import ConfigMismatch, UnknownName, UsageError
-from memarena.plan import make_plan
-from memarena.runner import RunConfig, prepare, run
+from memarena.run import results
+from memarena.run.plan import make_plan
+from memarena.run.runner import RunConfig, prepare, run
 
 
 def cfg(tmp_path, **kw) -> RunConfig:
-    base = dict(suite="toy", policy="toy-last", actor="toy-oracle", tasks=("cue",), output=tmp_path, progress=False,
+    base = dict(suite="toy", policy="toy-last", actor="toy-oracle", tasks=("cue",), output=tmp_path,
                 plugins=("toy",))
     return RunConfig(**(base | kw))
 

@@ -13,16 +13,16 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import faulty  # noqa: F401 - registers the faulty suite (and the toy one)
 import pandas as pd
 import pytest
-
-import faulty  # noqa: F401 - registers the faulty suite (and the toy one)
 import toy
-from memarena import results, shards, video
-from memarena.backends import runtime_env_for
+
 from memarena.errors import ConfigMismatch, UsageError
-from memarena.plan import make_plan
-from memarena.runner import RunConfig, prepare, run
+from memarena.run import results, shards, video
+from memarena.run.backends import runtime_env_for
+from memarena.run.plan import make_plan
+from memarena.run.runner import RunConfig, prepare, run
 
 MEMARENA = [sys.executable, "-m", "memarena"]
 COLS = ["episode_id", "status", "success", "steps"]
@@ -30,7 +30,7 @@ TOY_TASKS = ("cue", "crash", "noassets")
 
 
 def cfg(tmp_path, **kw) -> RunConfig:
-    base = dict(suite="toy", policy="toy-last", actor="random", tasks=TOY_TASKS, output=tmp_path, progress=False,
+    base = dict(suite="toy", policy="toy-last", actor="random", tasks=TOY_TASKS, output=tmp_path,
                 plugins=("faulty",))
     return RunConfig(**(base | kw))
 
@@ -320,8 +320,7 @@ def test_mikasa_rows_are_identical_on_one_two_workers_and_ray(tmp_path):
     if reason:
         pytest.skip(reason)
     actor = _mikasa_actor()
-    base = dict(suite="mikasa", policy="native", actor=actor, tasks=("RememberColor3-VLA-v0",), episodes=2,
-                progress=False)
+    base = dict(suite="mikasa", policy="native", actor=actor, tasks=("RememberColor3-VLA-v0",), episodes=2)
     runs = {"1 worker": RunConfig(**base, output=tmp_path / "1"), "2 workers": RunConfig(**base, output=tmp_path / "2", workers=2)}
     try:
         import ray  # noqa: F401

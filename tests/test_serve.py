@@ -25,10 +25,11 @@ import pytest
 pytest.importorskip("websockets")
 from websockets.exceptions import ConnectionClosed  # noqa: E402
 
-from memarena import results, wire  # noqa: E402
 from memarena.errors import RemoteError  # noqa: E402
 from memarena.memory import VideoContext  # noqa: E402
-from memarena.runner import RunConfig, run  # noqa: E402
+from memarena.remote import wire
+from memarena.run import results  # noqa: E402
+from memarena.run.runner import RunConfig, run  # noqa: E402
 
 MEMARENA = [sys.executable, "-m", "memarena"]
 TESTS = Path(__file__).resolve().parent
@@ -147,7 +148,7 @@ def served(plugin_dir):
 def _run(tmp_path: Path, actor: str, name: str, **kw) -> "results.pd.DataFrame":
     cfg = RunConfig(suite=kw.pop("suite", "toy"), policy=kw.pop("policy", "toy-last"), actor=actor,
                     tasks=kw.pop("tasks", ("cue",)), output=tmp_path, run_name=name,
-                    plugins=("toy", "servetest_plugin"), progress=False, **kw)
+                    plugins=("toy", "servetest_plugin"), **kw)
     run(cfg)
     rows = results.load_runs([tmp_path / name]).rows
     return rows.sort_values("episode_id").reset_index(drop=True)
@@ -331,9 +332,10 @@ def test_killing_the_server_mid_run_gives_failed_rows_and_the_run_finishes(serve
 
 
 def test_reconnects_on_the_next_episode_after_a_server_restart(served):
-    from memarena.episode import Frame
     from memarena.policies.actors.remote import RemoteActor
     from toy import SUITE, ToyAdapter
+
+    from memarena.episode import Frame
 
     first = served("--actor", "toy-oracle", "--suite", "toy")
     actor = RemoteActor(SUITE, url=first.url, timeout_s=5)

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from memarena.policies.native import NativeMemory
 
 from memarena.cards import libero, libero_plus, mikasa, rmbench, robomemarena, robomme
 from memarena.episode import Frame
-from memarena.policies.native import NativeMemory
 from memarena.window import (
     in_window,
     patch_timestamps,

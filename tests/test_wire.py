@@ -11,10 +11,17 @@ import msgpack
 import numpy as np
 import pytest
 
-from memarena import wire
 from memarena.episode import Frame
-from memarena.memory import FrameSetContext, MemoryContext, StateContext, SymbolicContext, TokenContext, VideoContext
-from memarena.policies.actors.remote import FramesContext
+from memarena.memory import (
+    FramesContext,
+    FrameSetContext,
+    MemoryContext,
+    StateContext,
+    SymbolicContext,
+    TokenContext,
+    VideoContext,
+)
+from memarena.remote import wire
 
 
 def _same(a, b) -> bool:

@@ -32,7 +32,7 @@ GatherAndRecall, TimedTransfer, TraceShape, TraceShapeSeq, ShellGame*ColorLamp*)
 the adapter checks the files before building the scene and raises ``AssetsMissing``.
 """
 
-from memarena.suites import MemoryConfig, ProtocolCard, SuiteSpec, TaskSpec
+from memarena.suites import MemoryConfig, ProtocolCard, ReportLayout, SuiteSpec, TaskSpec
 
 SEED_BASE = 4242424242
 REQUIRES = ("mani_skill", "mikasa_robo_suite", "sapien", "gymnasium")
@@ -202,6 +202,14 @@ VLA_CARD = ProtocolCard(
 
 # The reference reader (memarena.policies.actors.reference) reads each paper task's decisive latent
 # from the memory context; with it, `--policy native` runs out of the box.
+ORACLE = "memarena.policies.actors.oracle_mikasa:MikasaOracle"
+REPORT = ReportLayout(
+    label="MIKASA-Robo", order=3, tables=("tab:mikasa",), headline=("tab:mikasa", "Avg"),
+    task_columns={"tab:mikasa": {
+        "ShellGameTouch-VLA-v0": "ShellGame", "InterceptMedium-VLA-v0": "Intercept",
+        "RememberColor3-VLA-v0": "RC-3", "RememberColor5-VLA-v0": "RC-5", "RememberColor9-VLA-v0": "RC-9"}},
+)
 SUITE = SuiteSpec(card=CARD, memory=MEMORY, adapter=ADAPTER, requires=REQUIRES, install_hint=INSTALL_HINT,
-                  default_actor="reference")
-VLA_SUITE = SuiteSpec(card=VLA_CARD, memory=MEMORY, adapter=ADAPTER, requires=REQUIRES, install_hint=INSTALL_HINT)
+                  default_actor="reference", oracle=ORACLE, checkpoints="mikasa", report=REPORT)
+VLA_SUITE = SuiteSpec(card=VLA_CARD, memory=MEMORY, adapter=ADAPTER, requires=REQUIRES, install_hint=INSTALL_HINT,
+                      oracle=ORACLE, checkpoints="mikasa")

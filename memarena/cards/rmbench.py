@@ -27,7 +27,7 @@ expert-solvable candidate at or after 100000, found by running the expert once a
 cache (``~/.cache/memarena/rmbench_seeds/<task>.json``); every step's ``info["sim_seed"]`` records it.
 """
 
-from memarena.suites import MemoryConfig, ProtocolCard, SuiteSpec, TaskSpec
+from memarena.suites import MemoryConfig, ProtocolCard, ReportLayout, SuiteSpec, TaskSpec
 
 _TASKS = (
     ("observe_and_pickup", "M(1)", 250),
@@ -87,4 +87,10 @@ SUITE = SuiteSpec(
     adapter="memarena.adapters.rmbench:RMBenchAdapter",
     requires=("sapien", "mplib", "toppra", "transforms3d", "torch"),
     install_hint=INSTALL_HINT,
+    report=ReportLayout(
+        label="RMBench", order=1, tables=("tab:rmbench",), headline=("tab:rmbench", "Overall"),
+        task_columns={"tab:rmbench": {
+            "observe_and_pickup": "Obs&PU", "rearrange_blocks": "Rearr.", "put_back_block": "PutBack",
+            "swap_blocks": "SwapB", "swap_T": "SwapT", "battery_try": "Battery", "blocks_ranking_try": "Rank.",
+            "cover_blocks": "Cover", "press_button": "Press", "place_block_mat": "Place-Mat"}}),
 )

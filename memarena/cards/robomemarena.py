@@ -35,7 +35,7 @@ The repository carries no licence, so nothing of it is shipped: the adapter read
 (adapter option ``root`` or ``MEMARENA_ROBOMEMARENA_ROOT``).
 """
 
-from memarena.suites import MemoryConfig, ProtocolCard, SuiteSpec, TaskSpec
+from memarena.suites import MemoryConfig, ProtocolCard, ReportLayout, SuiteSpec, TaskSpec
 
 STEMS = (
     "1_cookies_tomato_basket", "2_butter_popcorn_basket", "3_cream_pudding_basket", "4_drawer_butter",
@@ -106,4 +106,8 @@ SUITE = SuiteSpec(
     adapter="memarena.adapters.robomemarena:RoboMemArenaAdapter",
     requires=("robosuite", "mujoco", "bddl", "cv2", "scipy", "imageio", "tqdm"),
     install_hint=INSTALL_HINT,
+    report=ReportLayout(
+        label="RoboMemArena", order=4, tables=("tab:robomemarena",), headline=("tab:robomemarena", "Average/TSR"),
+        category_columns={"tab:robomemarena": {
+            c: (f"{c}/TSR", f"{c}/CSR") for c in ("Transferring", "Occlusion", "Counting", "Sequence")}}),
 )

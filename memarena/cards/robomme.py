@@ -25,7 +25,7 @@ Read from RoboMME/robomme_benchmark at commit 598e3b4 (2026-07-17):
   wrist current camera, T_w = 60 s, f_v = 2 fps, H = 30, d_a = 8).
 """
 
-from memarena.suites import MemoryConfig, ProtocolCard, SuiteSpec, TaskSpec
+from memarena.suites import MemoryConfig, ProtocolCard, ReportLayout, SuiteSpec, TaskSpec
 
 CATEGORIES = {
     "Counting": ("BinFill", "PickXtimes", "SwingXtimes", "StopCube"),
@@ -90,4 +90,12 @@ SUITE = SuiteSpec(
     adapter="memarena.adapters.robomme:RoboMMEAdapter",
     requires=("robomme", "mani_skill", "sapien"),
     install_hint=INSTALL_HINT,
+    report=ReportLayout(
+        label="RoboMME", order=2, tables=("tab:robomme-full", "tab:robomme"), headline=("tab:robomme", "AVG"),
+        task_columns={"tab:robomme-full": {
+            "BinFill": "BinFill", "PickXtimes": "PickX", "SwingXtimes": "SwingX", "StopCube": "StopC",
+            "VideoUnmask": "V-Umsk", "ButtonUnmask": "B-Umsk", "VideoUnmaskSwap": "V-UmskS",
+            "ButtonUnmaskSwap": "B-UmskS", "PickHighlight": "PickHL", "VideoRepick": "V-Repk",
+            "VideoPlaceButton": "V-PlcB", "VideoPlaceOrder": "V-PlcO", "MoveCube": "MoveC", "InsertPeg": "InsPeg",
+            "PatternLock": "PatLock", "RouteStick": "RouteS"}}),
 )

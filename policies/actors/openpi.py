@@ -39,15 +39,14 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from memarena.policies.actors.remote import WebSocketLink, _ws_url, round_trip_stats
 
-from memarena import wire
 from memarena.actor import ActorBase
 from memarena.episode import ActionSpec, EpisodeKey, Frame
 from memarena.errors import RemoteError, UsageError
 from memarena.memory import MemoryContext
+from memarena.remote import wire
 from memarena.suites import SuiteSpec
-
-from .remote import WebSocketLink, _ws_url, round_trip_stats
 
 SIMPLE_SOURCES = ("history_image", "proprio", "instruction", "step", "t")
 IMAGE_SOURCES = ("history_image",)

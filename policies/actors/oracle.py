@@ -1,7 +1,8 @@
-"""``--actor oracle``: the privileged ceiling actor of each suite, picked by suite name.
+"""``--actor oracle``: the privileged ceiling actor of each suite, as the suite declares it.
 
-Each oracle lives beside this module (``oracle_<suite>.py``) and is imported only when its suite is
-run. A suite without an oracle raises ``UsageError`` naming the suites that have one.
+A suite names its oracle in :attr:`memarena.suites.SuiteSpec.oracle` (a lazy ``"module:object"``
+string, imported only when the suite runs). A suite without one raises ``UsageError`` naming the
+suites that have one.
 """
 
 from __future__ import annotations
@@ -9,18 +10,16 @@ from __future__ import annotations
 from typing import Any
 
 from memarena.errors import UsageError
-from memarena.registry import load_object
+from memarena.registry import SUITES, load_object
 from memarena.suites import SuiteSpec
 
-ORACLES: dict[str, str] = {
-    "mikasa": "memarena.policies.actors.oracle_mikasa:MikasaOracle",
-    "mikasa-vla": "memarena.policies.actors.oracle_mikasa:MikasaOracle",
-}
+
+def suites_with_oracle() -> list[str]:
+    return [name for name in SUITES.names() if SUITES.get(name).oracle]
 
 
 def make_oracle(suite: SuiteSpec, **options: Any) -> Any:
     """The oracle actor for ``suite`` (a factory as the actor registry expects)."""
-    path = ORACLES.get(suite.name)
-    if path is None:
-        raise UsageError(f"no oracle actor for suite {suite.name!r}; suites with one: {', '.join(sorted(ORACLES))}")
-    return load_object(path)(suite, **options)
+    if not suite.oracle:
+        raise UsageError(f"no oracle actor for suite {suite.name!r}; suites with one: {', '.join(suites_with_oracle())}")
+    return load_object(suite.oracle)(suite, **options)

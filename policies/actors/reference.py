@@ -1,8 +1,8 @@
 """``--actor reference``: the reference memory reader plus a skill executor (paper: history reaches the
 action only through a sub-task).
 
-At every decision the **reader** (:mod:`memarena.policies.reader`, trained by ``memarena train``)
-reads the task's latent (:mod:`memarena.latents`: the cue colour, the cup, the ball's initial
+At every decision the **reader** (:mod:`memarena.reference.reader`, trained by ``memarena train``)
+reads the task's latent (:mod:`memarena.reference.latents`: the cue colour, the cup, the ball's initial
 velocity) from the memory context, and the **executor** — the suite's oracle motion
 (:class:`memarena.policies.actors.oracle_mikasa.MikasaOracle`, reused as is) — carries out the
 sub-task "touch cube k" / "intercept a ball launched with velocity v" from privileged *motion* state.
@@ -10,7 +10,7 @@ sub-task "touch cube k" / "intercept a ball launched with velocity v" from privi
 The actor declares ``reads_privileged = True`` because the executor needs motion state (TCP pose,
 object poses). It never hands the true latent to the executor: :func:`executor_view` builds the
 executor's privileged mapping from a whitelist of motion keys and the *read* latent, so every key of
-:data:`memarena.latents.ANSWER_KEYS` is either absent or rewritten from the prediction:
+:data:`memarena.reference.latents.ANSWER_KEYS` is either absent or rewritten from the prediction:
 
 * touch (RememberColor): ``tcp_pose``; ``state.initial_poses`` (every cube's announced position);
   ``state.masks`` = one-hot of the read colour; ``state.obj_to_goal_pos`` = (pose of the *read* cube)
@@ -36,44 +36,21 @@ view: the ceiling of this executor, no reader involved), ``plan_steps`` (5).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+from memarena.policies.actors.oracle_mikasa import MikasaOracle
 
 from memarena.actor import ActorBase
+from memarena.checkpoints import resolve_checkpoint, shipped_checkpoint
 from memarena.episode import ActionSpec, EpisodeKey, Frame
 from memarena.errors import UsageError
-from memarena.latents import LatentSpec, family_of, latent_for
 from memarena.memory import MemoryContext
-
-from .oracle_mikasa import MikasaOracle
+from memarena.reference.latents import LatentSpec, family_of, latent_for
+from memarena.suites import memory_config_hash
 
 KIND_TO_MEMORY = {"video": "native", "frameset": "retrieval", "tokens": "compression", "state": "recurrent",
                   "symbolic": "symbolic-gt"}
-SUITE_CHECKPOINTS = {"mikasa": "mikasa", "mikasa-vla": "mikasa"}
-
-
-def checkpoint_dir() -> Path:
-    """Where shipped checkpoints live (package data ``memarena/checkpoints``)."""
-    import memarena
-
-    return Path(memarena.__file__).resolve().parent / "checkpoints"
-
-
-def resolve_checkpoint(checkpoint: str | Path) -> Path:
-    """A checkpoint path, or the file name of a shipped one (``mikasa-native.pt``)."""
-    path = Path(checkpoint)
-    if not path.exists() and (checkpoint_dir() / path).exists():
-        return checkpoint_dir() / path
-    return path
-
-
-def shipped_checkpoint(suite: str, memory: str) -> Path:
-    base = SUITE_CHECKPOINTS.get(suite, suite)
-    return checkpoint_dir() / f"{base}-{memory}.pt"
-
-
 def _first(v: Any) -> Any:
     a = np.asarray(v)
     return a.reshape(-1)[0] if a.size else a
@@ -172,7 +149,7 @@ class ReferenceActor(ActorBase):
             self._load(checkpoint, memory)
 
     def _load(self, checkpoint: str | None, memory: str | None) -> None:
-        from memarena.train import load
+        from memarena.reference.train import load
 
         path = resolve_checkpoint(checkpoint) if checkpoint else shipped_checkpoint(self.suite.name, memory or "native")
         if not path.exists():
@@ -180,8 +157,6 @@ class ReferenceActor(ActorBase):
                              f"{memory or 'native'} --data DIR --output {path}` (docs/reference.md)")
         self.loaded = load(path)
         self.checkpoint_sha256 = self.loaded.sha256
-        from memarena.suites import memory_config_hash
-
         if self.loaded.meta.get("memory_config_hash") != memory_config_hash(self.suite.memory):
             raise UsageError(f"reference actor: {path} was trained for another memory configuration "
                              f"({self.loaded.meta.get('memory_config_hash')}, suite has {memory_config_hash(self.suite.memory)})")
@@ -197,7 +172,7 @@ class ReferenceActor(ActorBase):
         ``--policy compression`` needs no ``--memory-option checkpoint=``. Shipped checkpoints are
         named by file name, which any installation resolves, so the configuration hash does not
         depend on where memarena lives."""
-        from memarena.train import LEARNED
+        from memarena.reference.train import LEARNED
 
         if str(actor_options.get("latent", "read")) != "read":
             return {}
@@ -221,7 +196,7 @@ class ReferenceActor(ActorBase):
 
     def read_latent(self, context: MemoryContext) -> np.ndarray:
         """The latent the reader reads from ``context`` (never from privileged state)."""
-        from .. import reader as reader_mod
+        from memarena.reference import reader as reader_mod
 
         if self.loaded is None:
             self._load(None, self.memory_name or KIND_TO_MEMORY.get(context.kind, "native"))

@@ -26,25 +26,16 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
-from memarena import wire
 from memarena.actor import ActorBase
 from memarena.episode import ActionSpec, EpisodeKey, Frame
-from memarena.errors import RemoteError, UsageError
-from memarena.memory import MemoryContext
+from memarena.errors import NotInstalled, RemoteError, UsageError
+from memarena.memory import FramesContext, MemoryContext
+from memarena.remote import wire
 from memarena.suites import MemoryConfig, SuiteSpec, memory_config_hash
-
-
-@dataclass(frozen=True)
-class FramesContext(MemoryContext):
-    """The raw frames written since the previous decision (oldest first), for a server-side memory."""
-
-    kind: ClassVar[str] = "frames"
-    frames: tuple[Frame, ...] = ()
 
 
 class RelayMemory:
@@ -96,8 +87,6 @@ def ws_connect(url: str, **kwargs: Any) -> Any:
     try:
         from websockets.sync.client import connect
     except ImportError as exc:
-        from memarena.errors import NotInstalled
-
         raise NotInstalled("the remote actors need the websockets package: pip install 'memarena[serve]'") from exc
     kwargs.setdefault("compression", None)
     params = inspect.signature(connect).parameters

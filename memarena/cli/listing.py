@@ -1,0 +1,90 @@
+"""``memarena ls``, ``validate`` and ``doctor``: what is registered, whether it is well formed, what a suite needs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from memarena.cli.app import app, console, out
+from memarena.cli.options import PluginOpt, load_yaml
+from memarena.doctor import checks
+from memarena.errors import UnknownName
+from memarena.registry import ACTORS, MEMORY, SUITES, load_plugins
+from memarena.run.validate import validate_all
+
+
+@app.command("ls")
+def ls(
+    what: str = typer.Argument("suites", help="suites | tasks | memory | actors"),
+    suite: Optional[str] = typer.Option(None, "--suite", "-s", help="With `tasks`: the suite to list."),
+    plugin: list[str] = PluginOpt,
+) -> None:
+    """List registered suites (with task counts), a suite's tasks, memory interfaces or actors."""
+    load_plugins(plugin)
+    kinds = {"suites": SUITES, "memory": MEMORY, "actors": ACTORS}
+    if what == "tasks":
+        names = [suite] if suite else SUITES.names()
+        table = Table("suite", "task", "category", "episodes", "max steps")
+        for name in names:
+            card = SUITES.get(name).card
+            for t in card.tasks[:200] if not suite else card.tasks:
+                table.add_row(name, t.name, t.category, str(t.episodes), str(t.max_steps))
+        out.print(table)
+    elif what == "suites":
+        table = Table("suite", "tasks", "episodes", "categories", "metric", "title")
+        for column in table.columns[:5]:
+            column.no_wrap = True
+        table.columns[5].overflow = "ellipsis"
+        for name in SUITES.names():
+            try:
+                card = SUITES.get(name).card
+            except Exception as exc:  # noqa: BLE001 - one broken plugin must not hide the others
+                table.add_row(name, "", "", "", "", f"[red]cannot load: {type(exc).__name__}: {exc}[/]")
+                continue
+            table.add_row(name, str(len(card.tasks)), str(card.total_episodes), str(len(card.categories)), card.metric,
+                          card.title)
+        out.print(table)
+    elif what in kinds:
+        reg = kinds[what]
+        table = Table("name", "object", "from")
+        for name in reg.names():
+            table.add_row(name, reg.path(name), reg.origin(name))
+        out.print(table)
+    else:
+        raise UnknownName("listing", what, ["suites", "tasks", "memory", "actors"])
+
+
+@app.command()
+def validate(
+    config: Optional[Path] = typer.Option(None, "--config", help="A run config YAML to check."),
+    suite: Optional[str] = typer.Option(None, "--suite", "-s"),
+    policy: Optional[str] = typer.Option(None, "--policy", "-p"),
+    actor: Optional[str] = typer.Option(None, "--actor", "-a"),
+    plugin: list[str] = PluginOpt,
+) -> None:
+    """Check that a configuration's names resolve and every registered card is well formed."""
+    load_plugins(plugin)
+    problems = validate_all(load_yaml(config) | {k: v for k, v in dict(suite=suite, policy=policy, actor=actor).items() if v})
+    for p in problems:
+        console.print(f"[red]✗[/] {p}")
+    if problems:
+        raise typer.Exit(2)
+    out.print("[green]✓[/] configuration and registries are valid")
+
+
+@app.command()
+def doctor(suite: str = typer.Argument(..., help="Suite name.")) -> None:
+    """Say what a suite needs, what is installed, and how to install what is missing."""
+    spec = SUITES.get(suite)
+    results = checks(spec)
+    table = Table("requirement", "status", "found", "fix")
+    for column in table.columns:
+        column.overflow = "fold"  # fix commands must stay whole to be copied
+    for c in results:
+        table.add_row(c.name, "[green]ok[/]" if c.ok else "[red]missing[/]", c.detail, c.fix)
+    out.print(table)
+    if not all(c.ok for c in results):
+        raise typer.Exit(2)

@@ -1,0 +1,90 @@
+"""``memarena collect`` / ``train`` / ``probe``: the reference memory reader (docs/reference.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from memarena.checkpoints import checkpoint_dir
+from memarena.cli.app import app, out
+from memarena.cli.options import parse_pairs
+
+
+def _tasks(tasks: Optional[str]) -> list[str] | None:
+    return [t.strip() for t in tasks.split(",") if t.strip()] if tasks else None
+
+
+@app.command()
+def collect(
+    suite: str = typer.Option("mikasa", "--suite", "-s", help="Suite to record from."),
+    tasks: Optional[str] = typer.Option(None, "--tasks", help="Comma-separated tasks (default: those with a memory query)."),
+    episodes: int = typer.Option(20, "--episodes", help="Episodes per task."),
+    output: Path = typer.Option(..., "--output", "-o", help="Directory for the .npz episodes (resumable)."),
+    seed_start: Optional[int] = typer.Option(None, "--seed-start", help="First seed (default 10000 train; use 20000 for probe sets)."),
+    motion: Optional[str] = typer.Option(None, "--motion", help="Mix as NAME=P,... of oracle, noisy, random (default oracle=0.5,noisy=0.3,random=0.2)."),
+) -> None:
+    """Record episodes (frames, proprio, privileged latents) with oracle and perturbed motion."""
+    import torch
+
+    from memarena.reference.collect import TRAIN_SEED_START
+    from memarena.reference.collect import collect as run_collect
+
+    torch.set_num_threads(1)
+    mix = None
+    if motion:
+        mix = {k: float(v) for k, _, v in (p.partition("=") for p in motion.split(","))}
+    files = run_collect(suite, _tasks(tasks), episodes, output, seed_start if seed_start is not None else TRAIN_SEED_START,
+                        mix, log=lambda m: out.print(m, markup=False, highlight=False))
+    out.print(f"{len(files)} episodes in {output}")
+
+
+@app.command()
+def train(
+    memory: str = typer.Option(..., "--memory", "-m", help="Memory interface the reader reads through."),
+    data: list[Path] = typer.Option(..., "--data", help="Directory (or files) of recorded episodes; repeatable."),
+    output: Path = typer.Option(..., "--output", "-o", help="Checkpoint file to write."),
+    suite: str = typer.Option("mikasa", "--suite", "-s"),
+    tasks: Optional[str] = typer.Option(None, "--tasks", help="Comma-separated tasks (default: all recorded)."),
+    steps: int = typer.Option(300, "--steps", help="Optimiser steps (the same for every interface)."),
+    seed: int = typer.Option(0, "--seed"),
+    lr: float = typer.Option(5e-3, "--lr"),
+    episodes_per_step: int = typer.Option(8, "--episodes-per-step"),
+    decisions_per_episode: int = typer.Option(8, "--decisions-per-episode"),
+    memory_option: list[str] = typer.Option([], "--memory-option", help="KEY=VALUE for the memory interface."),
+) -> None:
+    """Train the reference reader (and the interface's learned parts) on recorded episodes, on a CPU."""
+    from memarena.reference.train import TrainConfig
+    from memarena.reference.train import train as run_train
+
+    meta = run_train(memory, data if len(data) > 1 else data[0], output, suite=suite, tasks=_tasks(tasks),
+                     config=TrainConfig(steps=steps, seed=seed, lr=lr, episodes_per_step=episodes_per_step,
+                                                  decisions_per_episode=decisions_per_episode), memory_options=parse_pairs(memory_option) or None,
+                     log=lambda m: out.print(m, markup=False, highlight=False))
+    out.print(f"config hash {meta['config_hash']}, data hash {meta['data_hash']}")
+
+
+@app.command()
+def probe(
+    suite: str = typer.Option("mikasa", "--suite", "-s"),
+    memory: str = typer.Option(..., "--memory", "-m"),
+    data: Optional[Path] = typer.Option(None, "--data", help="Held-out episodes (default: the shipped probe set)."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Default: the shipped checkpoint."),
+    intervene: Optional[str] = typer.Option(None, "--intervene", help="e.g. mask:cue, mask:delay, mask:0-0.2s, current-only."),
+    tasks: Optional[str] = typer.Option(None, "--tasks"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Latent accuracy of a reader through a memory interface on held-out recorded episodes."""
+    from memarena.reference.probe import probe as run_probe
+
+    result = run_probe(suite, memory, data or checkpoint_dir() / "probe" / suite, checkpoint, intervene, _tasks(tasks))
+    if as_json:
+        out.print_json(json.dumps(result))
+        return
+    for r in result["rows"]:
+        extra = f", rmse {r['rmse']:.3f}" if r["rmse"] == r["rmse"] else ""
+        out.print(f"{r['task']}: {memory} [{r['intervention']}] accuracy {r['accuracy']:.3f} "
+                  f"(chance {r['chance']:.3f}{extra}; {r['n_episodes']} episodes, {r['n_reads']} reads)",
+                  markup=False, highlight=False)

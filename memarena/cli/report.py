@@ -1,0 +1,25 @@
+"""``memarena report``: tables, figures and the leaderboard from run directories and published data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from memarena.cli.app import app, console, out
+from memarena.report.render import render_report
+
+
+@app.command()
+def report(
+    runs: list[Path] = typer.Argument(None, help="Run directories or folders holding them (default: results/runs)."),
+    output: Path = typer.Option(Path("reports"), "--output", "-o", help="Where the report files go."),
+) -> None:
+    """Render tables of reproduced runs (and published baselines) into OUTPUT."""
+    result = render_report(runs or [Path("results/runs")], output)
+    shown = [p for p in result.written if Path(p).name in ("index.html", "summary.md", "leaderboard.md", "tables.md")]
+    out.print(f"wrote {len(result.written)} files to {output}/: " + ", ".join(Path(p).name for p in shown))
+    for problem in result.problems:
+        console.print(f"[red]error:[/] {problem}")
+    if result.problems:
+        raise typer.Exit(1)

@@ -1,0 +1,150 @@
+"""``memarena run`` and ``memarena merge``.
+
+The options of ``run`` are not written here: each is declared once, with its flag, help and panel,
+on its :class:`memarena.run.config.RunConfig` field, and this module builds the command from them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from memarena.cli.app import app, console, out
+from memarena.cli.options import load_yaml, parse_mapping, parse_pairs
+from memarena.errors import UsageError
+from memarena.run.config import PANEL_OPTIONS, PANEL_WHAT, Flag, RunConfig, flags
+from memarena.run.runner import ResultsWriteError, RunSummary, prepare
+from memarena.run.runner import run as run_suite
+from memarena.run.shards import merge_runs, summary_lines, to_json
+
+_TYPES = {"str": Optional[str], "int": Optional[int], "float": Optional[float], "path": Optional[Path],
+          "csv": Optional[str], "mapping": Optional[str], "bool": bool, "pairs": list[str], "list": list[str]}
+# Options of `run` that are not RunConfig fields.
+_EXTRA = [
+    ("url", Flag(("--url",), "Policy server for remote actors, ws://host:port.", "str", PANEL_WHAT)),
+    ("config", Flag(("--config",), "YAML file of run options (RunConfig field names); flags override it.", "path",
+                    PANEL_OPTIONS)),
+]
+
+
+def _default_text(f: dataclasses.Field) -> str:
+    if f.default is not dataclasses.MISSING and f.default not in (None, (), False):
+        return f" (default: {f.default})"
+    return ""
+
+
+def _parameter(name: str, flag: Flag, help_suffix: str = "") -> inspect.Parameter:
+    default: Any = [] if flag.kind in ("pairs", "list") else (False if flag.kind == "bool" else None)
+    option = typer.Option(default, *flag.names, help=flag.help + help_suffix, rich_help_panel=flag.panel,
+                          show_default=False)
+    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=_TYPES[flag.kind])
+
+
+def _value(flag: Flag, given: Any) -> Any:
+    """A flag's parsed value, or None where the user did not give it (the YAML or the default stands)."""
+    if flag.kind == "bool":
+        return True if given else None
+    if flag.kind == "pairs":
+        return parse_pairs(given) or None
+    if flag.kind == "list":
+        return tuple(given) or None
+    if flag.kind == "mapping":
+        return parse_mapping(given, flag.names[0])
+    return given
+
+
+def build_run_config(flags_given: dict[str, Any], config_file: Optional[Path]) -> RunConfig:
+    """YAML values first, then every flag the user actually gave (flags override the file)."""
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    merged = load_yaml(config_file)
+    unknown = set(merged) - fields - {"url"}
+    if unknown:
+        raise UsageError(f"unknown keys in {config_file}: {sorted(unknown)}; known: {sorted(fields)}")
+    merged.update({k: v for k, v in flags_given.items() if v is not None})
+    if "url" in merged:
+        merged.setdefault("actor_options", {})["url"] = merged.pop("url")
+    if isinstance(merged.get("tasks"), str):
+        merged["tasks"] = tuple(t.strip() for t in merged["tasks"].split(",") if t.strip())
+    elif merged.get("tasks"):
+        merged["tasks"] = tuple(merged["tasks"])
+    if "output" in merged:
+        merged["output"] = Path(merged["output"])
+    if merged.get("suite") is None:
+        raise UsageError("--suite is required (or `suite:` in --config)")
+    return RunConfig(**merged)
+
+
+def run(**given: Any) -> None:
+    """Run a suite's episodes with a memory interface and an actor; one parquet row per episode.
+
+    Example: memarena run --suite mikasa --tasks RememberColor3-VLA-v0 --episodes 2 --actor oracle
+    """
+    config_file, url = given.pop("config"), given.pop("url")
+    values = {f.name: _value(flag, given[f.name]) for f, flag in flags()}
+    cfg = build_run_config(values | {"url": url}, config_file)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("success {task.fields[rate]}"), TextColumn("errors {task.fields[errs]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as progress:
+        prepared = prepare(cfg)
+        shard = f" · shard {cfg.shard_id}/{cfg.num_shards}" if cfg.num_shards > 1 else ""
+        bar = progress.add_task(f"{cfg.suite} · {cfg.policy} · {prepared.config.actor}{shard}", total=len(prepared.keys),
+                                completed=prepared.already_done, rate="–", errs="0")
+
+        def on_row(s: RunSummary) -> None:
+            rate = f"{s.successes}/{s.counted}" if s.counted else "–"
+            progress.update(bar, completed=s.already_done + s.ran, rate=rate, errs=f"{s.errors}+{s.infra_errors} infra")
+
+        try:
+            summary = run_suite(cfg, on_row=on_row, prepared=prepared)
+        except ResultsWriteError as exc:
+            progress.stop()
+            if exc.summary is not None:
+                _print_summary(exc.summary)
+            raise
+    _print_summary(summary)
+    if summary.worker_deaths:
+        out.print(f"worker deaths: {summary.worker_deaths} (each replaced); episodes re-run after one: {summary.retried}")
+    if summary.interrupted:
+        console.print("[yellow]interrupted[/]; continue with the same command plus --resume")
+        raise typer.Exit(130)
+
+
+_params = [_parameter(f.name, flag, _default_text(f)) for f, flag in flags()] + [_parameter(n, fl) for n, fl in _EXTRA]
+run.__signature__ = inspect.Signature(_params)  # type: ignore[attr-defined]
+run.__annotations__ = {p.name: p.annotation for p in _params} | {"return": None}
+app.command()(run)
+
+
+def _print_summary(s: RunSummary) -> None:
+    rate = f"{100 * s.successes / s.counted:.1f}% ({s.successes}/{s.counted})" if s.counted else "–"
+    out.print(f"rows: {s.run_dir}/episodes  planned {s.planned}, ran {s.ran}, already done {s.already_done}")
+    out.print(f"success {rate}; crashed {s.errors}; infrastructure errors {s.infra_errors} (excluded from rates)")
+
+
+@app.command()
+def merge(
+    runs: list[Path] = typer.Argument(..., help="Run directories (shards of one run), or folders holding them."),
+    output: Path = typer.Option(..., "--output", "-o", help="The merged run directory to write."),
+    as_json: bool = typer.Option(False, "--json", help="Print the merge result as JSON."),
+) -> None:
+    """Merge shards (or copies) of one run into OUTPUT, one row per EpisodeKey.
+
+    Exits 1 while episodes are missing and prints the exact commands that complete them.
+    """
+    result = merge_runs(list(runs), output)
+    for problem in result.problems:
+        console.print(f"[yellow]warning:[/] {problem}")
+    for conflict in result.conflicts:
+        console.print(f"[red]conflict:[/] {conflict}")
+    if as_json:
+        out.print_json(to_json(result))
+    else:
+        for line in summary_lines(result):
+            out.print(line, markup=False, highlight=False, soft_wrap=True)
+    if not result.complete:
+        raise typer.Exit(1)

@@ -1,0 +1,1 @@
+"""The reference memory reader: latents, collection, training, probing, the comparison."""

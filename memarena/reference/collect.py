@@ -1,0 +1,196 @@
+"""``memarena collect``: record episodes from the real simulator for training and probing readers.
+
+One compressed ``.npz`` per episode (``<task>__<index>__<seed>.npz``) holding every frame the
+adapter yielded, in order:
+
+* ``history`` (T, H, W, 3) uint8 — the history camera; ``wrist`` (T, H, W, 3) uint8 — the current camera;
+* ``proprio`` (T, P) float32; ``steps`` (T,) int64; ``t`` (T,) float64 seconds;
+* ``latent`` (T, ...) — the task's memory query read from ``privileged`` at every frame
+  (:mod:`memarena.reference.latents`);
+* ``privileged`` (T,) JSON strings — the frame's privileged state in plain lists (what
+  ``symbolic-gt`` writes from when training replays the episode);
+* ``meta`` — a JSON string: suite, task, index, seed, motion, instruction, success, steps.
+
+Motion (per episode, drawn from the key): ``oracle`` (the suite's privileged oracle), ``noisy``
+(the oracle plus Gaussian noise on the position deltas) or ``random`` (uniform deltas), in
+proportions ``motion_mix`` — so a reader sees the cue with the arm in many poses, not only the
+oracle's. Episodes end at the suite's success rule (success-once ends them) or the step limit, as in
+a run. Seeds are ``seed_start + i`` (default: far from the protocol's seeds, so evaluation episodes
+stay held out).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from memarena.episode import EpisodeKey, Frame
+from memarena.errors import UsageError
+from memarena.policies.learned import downsample
+from memarena.reference.latents import has_latent, latent_for
+from memarena.registry import SUITES, load_object
+from memarena.run.loop import run_episode
+
+TRAIN_SEED_START = 10_000
+PROBE_SEED_START = 20_000
+MOTION_MIX = {"oracle": 0.5, "noisy": 0.3, "random": 0.2}
+
+
+def plain_privileged(p: Mapping[str, Any]) -> Any:
+    """A JSON-able copy (arrays -> nested lists, numpy scalars -> Python numbers)."""
+    if isinstance(p, Mapping):
+        return {str(k): plain_privileged(v) for k, v in p.items()}
+    if isinstance(p, np.ndarray):
+        return p.tolist()
+    if isinstance(p, np.generic):
+        return p.item()
+    if isinstance(p, list | tuple):
+        return [plain_privileged(v) for v in p]
+    if p is None or isinstance(p, str | int | float | bool):
+        return p
+    return str(p)
+
+
+def load_privileged(text: str) -> dict[str, Any]:
+    """Inverse of :func:`plain_privileged` as far as the consumers need: lists of numbers become arrays."""
+    def arr(v):
+        if isinstance(v, dict):
+            return {k: arr(x) for k, x in v.items()}
+        if isinstance(v, list):
+            try:
+                a = np.asarray(v)
+                if a.dtype.kind in "fiub":
+                    return a
+            except ValueError:
+                pass
+            return [arr(x) for x in v]
+        return v
+    return arr(json.loads(text))
+
+
+def _motion(key: EpisodeKey, mix: Mapping[str, float]) -> str:
+    names = list(mix)
+    p = np.asarray([mix[n] for n in names], np.float64)
+    return names[int(key.rng("collect.motion").choice(len(names), p=p / p.sum()))]
+
+
+def record_episode(adapter: Any, oracle: Any, key: EpisodeKey, max_steps: int, motion: str,
+                   success_rule: str = "once") -> dict[str, Any]:
+    """Runs one episode (the runner's loop, one action per decision) and returns its arrays (see the
+    module docstring)."""
+    spec = latent_for(key.task)
+    rng = key.rng("collect.noise")
+    all_frames: list[Frame] = []
+
+    def start(frames, instruction: str) -> None:
+        oracle.reset(key, instruction, adapter.action_spec)
+        all_frames.extend(frames)
+
+    def decide(current: Frame) -> np.ndarray:
+        action = np.asarray(oracle.act(None, current), np.float32).reshape(-1, adapter.action_spec.dim)[0].copy()
+        if motion == "noisy":
+            action[:3] += rng.normal(0.0, 0.35, 3).astype(np.float32)
+        elif motion == "random":
+            action[:3] = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+        return action[None]
+
+    out = run_episode(adapter, key, max_steps=max_steps, success_rule=success_rule, execute_steps=1, start=start,
+                      decide=decide, observe=all_frames.extend)
+    instruction, success, steps = out.instruction, out.success, out.steps
+    latent = np.stack([spec.value(f.privileged) for f in all_frames])
+    meta = {"suite": key.suite, "task": key.task, "episode_index": key.episode_index, "seed": key.seed,
+            "motion": motion, "instruction": instruction, "success": success, "steps": steps}
+    return {
+        "history": np.stack([f.history_image for f in all_frames]).astype(np.uint8),
+        "wrist": np.stack([next(iter(f.current_images.values())) if f.current_images else np.zeros((1, 1, 3), np.uint8)
+                           for f in all_frames]).astype(np.uint8),
+        "proprio": np.stack([np.asarray(f.proprio, np.float32) for f in all_frames]),
+        "steps": np.asarray([f.step for f in all_frames], np.int64),
+        "t": np.asarray([f.t for f in all_frames], np.float64),
+        "latent": latent,
+        "privileged": np.asarray([json.dumps(plain_privileged(f.privileged)) for f in all_frames]),
+        "meta": np.asarray(json.dumps(meta)),
+    }
+
+
+def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, seed_start: int = TRAIN_SEED_START,
+            motion_mix: Mapping[str, float] | None = None, log=print) -> list[Path]:
+    """Records ``episodes`` episodes of each task into ``output``; skips files already there (resumable)."""
+    spec = SUITES.get(suite)
+    names = tasks or [t.name for t in spec.card.tasks if has_latent(t.name)]
+    output = Path(output)
+    output.mkdir(parents=True, exist_ok=True)
+    adapter = load_object(spec.adapter)(spec, **spec.adapter_options)
+    if not spec.oracle:
+        raise UsageError(f"collect records with the suite's oracle; suite {spec.name!r} declares none")
+    oracle = load_object(spec.oracle)(spec)
+    mix = dict(motion_mix or MOTION_MIX)
+    written: list[Path] = []
+    try:
+        for task in names:
+            latent_for(task)  # fail early on a task without a memory query
+            max_steps = spec.card.task(task).max_steps
+            keys = [EpisodeKey(spec.name, task, i, seed_start + i) for i in range(episodes)]
+            todo = [k for k in keys if not (output / f"{k.id}.npz").exists()]
+            written += [output / f"{k.id}.npz" for k in keys if k not in todo]
+            if not todo:
+                continue
+            adapter.make(task)
+            for key in todo:
+                t0 = time.perf_counter()
+                motion = _motion(key, mix)
+                arrays = record_episode(adapter, oracle, key, max_steps, motion, spec.card.success)
+                path = output / f"{key.id}.npz"
+                tmp = path.with_name(f".{path.stem}.tmp.npz")
+                np.savez_compressed(tmp, **arrays)
+                tmp.rename(path)
+                written.append(path)
+                meta = json.loads(str(arrays["meta"]))
+                log(f"{key.id}: {motion}, {meta['steps']} steps, success={meta['success']}, "
+                    f"{time.perf_counter() - t0:.1f}s")
+    finally:
+        adapter.close()
+    return written
+
+
+def load_episode(path: Path) -> dict[str, Any]:
+    """An episode file as a dict of arrays plus ``meta`` (a dict)."""
+    with np.load(path, allow_pickle=False) as z:
+        out = {k: z[k] for k in z.files}
+    out["meta"] = json.loads(str(out["meta"]))
+    return out
+
+
+def episode_files(data: Path | list[Path], tasks: list[str] | None = None) -> list[Path]:
+    dirs = [data] if isinstance(data, str | Path) else list(data)
+    files: list[Path] = []
+    for d in dirs:
+        d = Path(d)
+        files += sorted(d.glob("*.npz")) if d.is_dir() else [d]
+    files = [f for f in files if not f.name.startswith(".")]
+    if tasks:
+        files = [f for f in files if any(f.name.startswith(_safe(t) + "__") for t in tasks)]
+    return files
+
+
+def _safe(task: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in task)
+
+
+def compact(src: Path, dst: Path, thumb: int = 64) -> Path:
+    """A small copy of a recorded episode for shipping: history frames at the reader's input size
+    (nearest-neighbour, the same pixels every interface's 64x64 downsampling picks, so reads are
+    identical), the current camera dropped (the reader does not read it), everything else kept."""
+    ep = load_episode(src)
+    hist = np.stack([downsample(h, thumb) for h in ep["history"]])
+    out = {k: v for k, v in ep.items() if k not in ("history", "wrist", "meta")}
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(dst, history=hist, wrist=np.zeros((len(hist), 1, 1, 3), np.uint8),
+                        meta=np.asarray(json.dumps(ep["meta"] | {"compact": thumb})), **out)
+    return dst

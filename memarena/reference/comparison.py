@@ -1,0 +1,71 @@
+"""Producing the controlled comparison of memory interfaces (paper, "Controlled Comparison of Memory
+Interfaces") at small scale on a CPU: closed-loop runs of every row through the real runner, probes
+on held-out recorded episodes, and the stored form under ``results/comparison/``. The table itself
+is :mod:`memarena.report.comparison`'s.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from memarena.checkpoints import shipped_checkpoint
+from memarena.reference.probe import probe
+from memarena.report.comparison import COMPARISON_DIR, RUN_COLUMNS
+from memarena.run.runner import RunConfig, run
+
+
+def store(rows: pd.DataFrame, probe: pd.DataFrame, directory: Path = COMPARISON_DIR) -> None:
+    """Writes the stored form the report reads (:mod:`memarena.report.comparison`)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    cols = [c for c in RUN_COLUMNS if c in rows.columns]
+    rows[cols].sort_values(["policy", "actor", "task", "episode_index"]).to_csv(directory / "runs.csv", index=False)
+    probe.to_csv(directory / "probe.csv", index=False)
+
+
+
+TASKS = ("RememberColor3-VLA-v0", "RememberColor5-VLA-v0", "RememberColor9-VLA-v0", "InterceptMedium-VLA-v0")
+INTERFACES = ("native", "retrieval", "compression", "recurrent", "symbolic-gt", "current")
+
+
+def row_configs(suite: str = "mikasa") -> dict[str, dict]:
+    """The comparison's runs: label -> RunConfig fields (policy, actor, actor/memory options)."""
+    rows: dict[str, dict] = {
+        "oracle": {"policy": "current", "actor": "oracle"},
+        "ceiling": {"policy": "current", "actor": "reference", "actor_options": {"latent": "true"}},
+    }
+    for m in INTERFACES:
+        ckpt = str(shipped_checkpoint(suite, m))
+        rows[m] = {"policy": m, "actor": "reference", "actor_options": {"memory": m},
+                   "memory_options": {"checkpoint": ckpt} if m in ("compression", "recurrent") else {}}
+    return rows
+
+
+def run_rows(labels: list[str], tasks: tuple[str, ...] = TASKS, episodes: int = 10, output: Path = Path("results/runs"),
+             suite: str = "mikasa", log=print) -> list[Path]:
+    """Runs the comparison rows ``labels`` with the real runner (resumable: ``resume=True``)."""
+    configs = row_configs(suite)
+    dirs = []
+    for label_ in labels:
+        c = configs[label_]
+        s = run(RunConfig(suite=suite, tasks=tuple(tasks), episodes=episodes, output=Path(output),
+                          resume=True, run_name=f"comparison-{suite}-{label_}" + (f"-n{episodes}" if episodes != 10 else ""),
+                          **c))
+        log(f"{label_}: {s.successes}/{s.counted} successes ({s.errors} errors, {s.infra_errors} infra) in {s.run_dir}")
+        dirs.append(s.run_dir)
+    return dirs
+
+
+def probe_rows(data: Path, suite: str = "mikasa", interfaces: tuple[str, ...] = INTERFACES,
+               interventions_: tuple[str, ...] = ("none", "mask:cue", "mask:delay")) -> pd.DataFrame:
+    """Probe rows for every interface's shipped checkpoint on the held-out episodes under ``data``.
+    Pixel masks are skipped for memories that read ground truth (``symbolic-gt``: they cannot reach it)."""
+    out = []
+    for m in interfaces:
+        for spec in interventions_:
+            if spec != "none" and m == "symbolic-gt":
+                continue
+            out += probe(suite, m, data, intervene=None if spec == "none" else spec)["rows"]
+    return pd.DataFrame(out)

@@ -1,0 +1,113 @@
+"""``memarena probe``: how well a trained reader reads the latent through a memory interface, on held-out
+recorded episodes, with and without history interventions. No simulator, no motion.
+
+Each held-out episode is replayed through the interface exactly as a run drives it (``write`` every
+frame, ``read`` every step; privileged state only for memories that declare ``reads_privileged``),
+optionally wrapped by an intervention (``memarena.run.interventions.parse(spec).wrap(memory, key)``),
+and the reader's read at every *query step* (:func:`memarena.reference.train.query_steps`: the cue is out of
+view, or the ball has been seen moving) is compared with the true latent.
+
+Reported per task: ``accuracy`` (categorical: the read class is right; continuous: the L2 error is
+within the latent's ``tolerance``), ``chance`` (categorical: 1/n; continuous: the accuracy of reading
+the centre of the latent's range), ``rmse`` (continuous), ``episode_accuracy`` (the read
+at the last query step), ``n_episodes``, ``n_reads``.
+
+Intervention specs are given in the episode's own times. ``cue`` as a span is resolved per episode
+to the cue's span ``[0, cue_steps / f_c)`` (touch tasks), so ``mask:cue`` masks exactly the evidence;
+``mask:delay`` masks a span with no evidence, the empty delay between the cue and the cubes'
+return (``[cue / f_c, (cue+empty) / f_c)``: an empty table).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from memarena.episode import EpisodeKey
+from memarena.errors import UsageError
+from memarena.reference.collect import episode_files, load_episode
+from memarena.reference.latents import latent_for
+from memarena.reference.train import cue_phases, load, make_memory, query_steps, replay
+from memarena.registry import SUITES
+
+
+def resolve_spec(spec: str | None, ep: dict[str, Any], hz: float) -> str | None:
+    """``mask:cue`` / ``mask:delay`` -> a concrete ``mask:A-Bs`` for this episode (other specs unchanged)."""
+    if not spec or spec == "none":
+        return None
+    cue, empty = cue_phases(ep)
+    out = []
+    for part in spec.split("+"):
+        if part.endswith(":cue"):
+            part = f"{part[:-4]}:0-{cue / hz:g}s"
+        elif part.endswith(":delay"):
+            part = f"{part[:-6]}:{cue / hz:g}-{(cue + empty) / hz:g}s"
+        out.append(part)
+    return "+".join(out)
+
+
+def probe(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | str | None = None,
+          intervene: str | None = None, tasks: list[str] | None = None, memory_options: dict | None = None) -> dict[str, Any]:
+    """Latent accuracy of ``checkpoint``'s reader through ``memory`` on the episodes under ``data``."""
+    import torch
+
+    from memarena.checkpoints import shipped_checkpoint
+    from memarena.reference.reader import featurize
+    from memarena.run import interventions
+
+    torch.set_num_threads(1)
+    spec_suite = SUITES.get(suite)
+    path = Path(checkpoint) if checkpoint else shipped_checkpoint(suite, memory)
+    loaded = load(path)
+    if loaded.meta["memory"] != memory:
+        raise UsageError(f"{path} holds a reader for memory {loaded.meta['memory']!r}, not {memory!r}")
+    module = None
+    if loaded.module_state is not None:
+        module = make_memory(memory, memory_options).module
+        module.load_state_dict(loaded.module_state)
+        module.eval()
+    files = episode_files(data, tasks or loaded.meta["tasks"])
+    files = [f for f in files if load_episode(f)["meta"]["task"] in loaded.meta["tasks"]]
+    if not files:
+        raise UsageError(f"no held-out episodes under {data} for {loaded.meta['tasks']}")
+    per_task: dict[str, dict[str, list]] = {}
+    for f in files:
+        ep = load_episode(f)
+        task = ep["meta"]["task"]
+        spec = latent_for(task)
+        if intervene and (":cue" in intervene or ":delay" in intervene) and spec.head != "colour9":
+            continue  # cue / delay spans exist for cue tasks only
+        mem = make_memory(memory, memory_options, module=module)
+        concrete = resolve_spec(intervene, ep, spec_suite.memory.control_hz)
+        wrap = interventions.parse(concrete) if concrete else None
+        key = EpisodeKey(spec_suite.name, task, int(ep["meta"]["episode_index"]), int(ep["meta"]["seed"]))
+        ctxs = replay(mem, ep, spec_suite.memory, wrap=wrap, key=key)
+        q = query_steps(ep, spec)
+        if wrap is not None:  # a history edit: decisions whose current frame is itself edited are not history reads
+            spans = [(e.start_s, e.end_s) for e in wrap.edits if hasattr(e, "start_s")]
+            q = np.asarray([i for i in q if not any(a <= float(ep["t"][i]) < b for a, b in spans)], np.int64)
+        if not len(q):
+            continue
+        from memarena.reference.reader import predict
+
+        preds = [predict(loaded.reader, featurize(ctxs[i]), spec.head, spec.n or None, spec) for i in q]
+        true = [ep["latent"][i] for i in q]
+        rec = per_task.setdefault(task, {"correct": [], "sq": [], "last": [], "prior": []})
+        if spec.kind == "continuous":  # chance: the range's centre as the read
+            rec["prior"] += [spec.correct(np.asarray(spec.mean, np.float32), t) for t in true]
+        rec["correct"] += [spec.correct(p, t) for p, t in zip(preds, true, strict=True)]
+        if spec.kind == "continuous":
+            rec["sq"] += [float(np.sum((np.asarray(p) - np.asarray(t)) ** 2)) for p, t in zip(preds, true, strict=True)]
+        rec["last"].append(spec.correct(preds[-1], true[-1]))
+    rows = []
+    for task, rec in sorted(per_task.items()):
+        spec = latent_for(task)
+        row = {"suite": suite, "task": task, "memory": memory, "intervention": intervene or "none",
+               "accuracy": float(np.mean(rec["correct"])), "episode_accuracy": float(np.mean(rec["last"])),
+               "chance": float(np.mean(rec["prior"])) if rec["prior"] else spec.chance, "n_episodes": len(rec["last"]), "n_reads": len(rec["correct"]),
+               "rmse": float(np.sqrt(np.mean(rec["sq"]))) if rec["sq"] else float("nan"),
+               "checkpoint_sha256": loaded.sha256[:16], "config_hash": loaded.meta.get("config_hash", "")}
+        rows.append(row)
+    return {"rows": rows, "checkpoint": str(path), "episodes": len(files)}

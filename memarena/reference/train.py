@@ -1,0 +1,468 @@
+"""``memarena train``: train the reference reader (and the interface's own learned parts) on recorded episodes.
+
+No simulator: each recorded episode (:mod:`memarena.reference.collect`) is replayed through the memory
+interface exactly as the runner drives it when the actor decides every step (the reference actor
+returns one action per decision): ``write`` every frame, ``read`` at every step, privileged state
+stripped unless the memory declares ``reads_privileged``. The context each read returns is the
+training input; the target is the task's latent (:mod:`memarena.reference.latents`) at that step.
+
+Learned interfaces train jointly with the reader, end to end:
+
+* ``compression``: the compressor's tokens at a decision are recomputed with gradients from the
+  same inputs the memory holds (every grid frame of the episode so far plus the current one, with
+  their ages); before training, :func:`check_replay` asserts that this path gives the tokens
+  ``memory.read`` gives (eval mode), so what is trained is what runs;
+* ``recurrent``: the cell is unrolled over the episode's decisions (one new frame per decision)
+  with :func:`memarena.policies.recurrent.tbptt_segments` (truncated BPTT over 4 decisions),
+  checked against ``memory.read`` the same way.
+
+Same reader architecture, same data, same optimiser, same number of steps and the same batch
+(``episodes_per_step`` episodes x ``decisions_per_episode`` decisions) for every interface: only the
+interface differs.
+
+Masked spans. A reader that never saw a gray frame misreads a history whose evidence-free part is
+masked (``memarena probe --intervene mask:delay``). Every interface that reads pixels therefore
+trains on the same augmented data: each episode is also replayed with ``mask_variants`` random
+evidence-free spans (:func:`evidence_free_steps`; the cue tasks' frames after the cue) masked
+exactly as ``mask:A-Bs`` masks them at run time (:mod:`memarena.run.interventions`), and each sampled
+episode is a masked variant with probability ``mask_fraction``. The spans are drawn from ``seed``
+and the episode's file name, so the data are the same for every interface. A memory that reads
+ground truth (``symbolic-gt``) cannot be masked and trains on the plain episodes (the same count
+of optimiser steps and decisions).
+
+The checkpoint (``torch.save`` of a dict with tensors, strings and numbers only, loadable with
+``weights_only=True``): ``state_dict`` (the interface module's weights, so ``--memory-option
+checkpoint=CKPT`` loads them into compression/recurrent), ``reader`` (the reader's weights),
+``reader_config``, ``memory``, ``memory_options``, ``suite``, ``tasks``, ``latents``,
+``memory_config_hash``, ``data_hash`` (sha256 over the episode files' names and sizes and their
+``meta``), ``train`` (the training options) and ``config_hash`` (over all of these).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import random
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from memarena.episode import EpisodeKey, Frame
+from memarena.errors import UsageError
+from memarena.reference.collect import episode_files, load_episode, load_privileged
+from memarena.reference.latents import LatentSpec, heads_for, latent_for
+from memarena.registry import MEMORY, SUITES
+from memarena.suites import MemoryConfig, memory_config_hash, stable_hash
+
+LEARNED = ("compression", "recurrent")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 300
+    episodes_per_step: int = 8
+    decisions_per_episode: int = 8
+    lr: float = 5e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    threads: int = 1
+    tbptt_window: int = 4
+    query_fraction: float = 0.75  # share of decisions drawn from the memory-dependent steps
+    mask_variants: int = 2  # masked replays per episode (random evidence-free spans)
+    mask_fraction: float = 0.5  # share of sampled episodes that are a masked variant
+
+
+# ---- episodes as frames ------------------------------------------------------------------------
+
+
+def episode_frames(ep: dict[str, Any], privileged: bool) -> list[Frame]:
+    """The recorded frames of an episode as :class:`Frame` objects (privileged only if asked)."""
+    frames = []
+    for i in range(len(ep["steps"])):
+        frames.append(Frame(
+            step=int(ep["steps"][i]), t=float(ep["t"][i]), history_image=ep["history"][i],
+            current_images={"wrist": ep["wrist"][i]}, proprio=ep["proprio"][i],
+            privileged=load_privileged(str(ep["privileged"][i])) if privileged else {},
+        ))
+    return frames
+
+
+def cue_phases(ep: dict[str, Any]) -> tuple[int, int]:
+    """``(cue, empty)``: the steps a cue task shows its cue, then the empty table (recorded state)."""
+    st = json.loads(str(ep["privileged"][0])).get("state", {})
+    return (int(np.asarray(st.get("cue_steps_per_env", 1)).reshape(-1)[0]),
+            int(np.asarray(st.get("empty_steps_per_env", 0)).reshape(-1)[0]))
+
+
+def query_steps(ep: dict[str, Any], spec: LatentSpec) -> np.ndarray:
+    """Frame indices of the memory-dependent decisions, before the arm's own motion can give the answer away:
+
+    * touch (RememberColor): from the first step without the cue in view to one step after the cubes
+      reappear (the short ids freeze the arm until then), ``cue <= step <= cue + empty + 1``;
+    * intercept: the decisions at which the executor plans its interception (``2 <= step <= 5``:
+      the ball has been seen moving for at least two frames).
+    """
+    n = len(ep["steps"])
+    steps = np.asarray(ep["steps"])
+    if spec.head == "colour9":
+        cue, empty = cue_phases(ep)
+        return np.arange(n)[(steps >= cue) & (steps <= cue + empty + 1)]
+    if spec.kind == "continuous":
+        return np.arange(n)[(steps >= 2) & (steps <= 5)]
+    return np.arange(n)
+
+
+def evidence_free_steps(ep: dict[str, Any], spec: LatentSpec) -> tuple[int, int] | None:
+    """Frame indices ``[lo, hi)`` whose history frames carry no evidence of the latent, or ``None``.
+
+    Cue tasks (RememberColor): every frame after the cue (``step >= cue``: the empty table, then the
+    cubes, which all look alike whatever the cue was). Intercept: none (the ball's motion is the
+    evidence all along).
+    """
+    if spec.head != "colour9":
+        return None
+    lo = int(np.searchsorted(np.asarray(ep["steps"]), cue_phases(ep)[0]))
+    n = len(ep["steps"])
+    return (lo, n) if lo < n else None
+
+
+def mask_spans(ep: dict[str, Any], spec: LatentSpec, count: int, seed: int, name: str) -> list[tuple[float, float]]:
+    """``count`` random evidence-free spans ``(start_s, end_s)`` (half-open, episode time), drawn from
+    ``seed`` and ``name`` alone: a start and an end frame uniformly inside :func:`evidence_free_steps`."""
+    free = evidence_free_steps(ep, spec)
+    if free is None or count < 1:
+        return []
+    lo, hi = free
+    rng = np.random.default_rng([seed, int.from_bytes(hashlib.blake2b(name.encode(), digest_size=4).digest(), "little")])
+    t = np.asarray(ep["t"], np.float64)
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    spans = []
+    for _ in range(count):
+        a = int(rng.integers(lo, hi))
+        b = int(rng.integers(a, hi)) + 1
+        spans.append((round(float(t[a]), 6), round(float(t[b - 1]) + dt / 2, 6)))
+    return spans
+
+
+def make_memory(name: str, options: dict[str, Any] | None = None, module: Any = None):
+    cls = MEMORY.get(name)
+    opts = dict(options or {})
+    if module is not None:
+        opts["module"] = module
+    return cls(**opts)
+
+
+def replay(memory: Any, ep: dict[str, Any], config: MemoryConfig, wrap=None, key=None) -> list[Any]:
+    """Contexts ``memory.read`` returns at every step of a recorded episode (the runner's order)."""
+    mem = wrap.wrap(memory, key) if wrap is not None else memory
+    frames = episode_frames(ep, privileged=bool(getattr(memory, "reads_privileged", False)))
+    mem.reset(ep["meta"]["instruction"], config)
+    out = []
+    for f in frames:
+        mem.write(f)
+        out.append(mem.read(f))
+    return out
+
+
+def data_hash(files: list[Path]) -> str:
+    h = hashlib.sha256()
+    for f in sorted(files, key=lambda p: p.name):
+        h.update(f.name.encode())
+        h.update(str(f.stat().st_size).encode())
+    return h.hexdigest()[:16]
+
+
+# ---- the training set ----------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class Episode:
+    task: str
+    spec: LatentSpec
+    label: np.ndarray  # (T,) int or (T, dim) float (normalised)
+    items: list[Any]  # reader Items per frame (frames as indices into ``bank``)
+    bank: np.ndarray | None = None  # (B, 64, 64, 3) uint8 unique thumbnails the items index
+    thumbs: Any = None  # (T, 3, 64, 64) float tensor (learned interfaces)
+    ages_t: np.ndarray | None = None  # (T,) seconds of each frame
+    length: int = 0
+    query: np.ndarray | None = None  # frame indices of the memory-dependent decisions
+
+
+def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, memory_options=None,
+                  mask: tuple[float, float] | None = None) -> Episode:
+    """The training form of a recorded episode, its history frames in ``mask`` (seconds, half-open)
+    gray as :mod:`memarena.run.interventions` masks them."""
+    from memarena.policies.learned import downsample, to_tensor
+    from memarena.reference.reader import featurize
+    from memarena.run import interventions
+
+    spec = latent_for(ep["meta"]["task"])
+    lab = ep["latent"]
+    label = spec.normalise(lab).astype(np.float32) if spec.kind == "continuous" else lab.astype(np.int64)
+    n = len(ep["steps"])
+    if memory_name in LEARNED:
+        import torch
+
+        thumbs = to_tensor([downsample(h) for h in ep["history"]])
+        if mask is not None:
+            inside = torch.from_numpy((ep["t"] >= mask[0]) & (ep["t"] < mask[1]))
+            thumbs[inside] = interventions.GRAY / 255.0
+        cur = [featurize_current(ep, i) for i in range(n)]
+        return Episode(spec.task, spec, label, cur, thumbs=thumbs, ages_t=ep["t"].astype(np.float32), length=n,
+                       query=query_steps(ep, spec))
+    memory = make_memory(memory_name, memory_options)
+    wrap, key = None, None
+    if mask is not None:
+        wrap = interventions.parse(f"mask:{mask[0]:g}-{mask[1]:g}s")
+        key = EpisodeKey(str(ep["meta"].get("suite", "")), spec.task, int(ep["meta"]["episode_index"]), int(ep["meta"]["seed"]))
+    items, bank, index = [], [], {}
+    for c in replay(memory, ep, config, wrap=wrap, key=key):
+        it = featurize(c)
+        idx = []
+        for f in it.frames:
+            k = hashlib.blake2b(f.tobytes(), digest_size=16).digest()
+            if k not in index:
+                index[k] = len(bank)
+                bank.append(f)
+            idx.append(index[k])
+        it.frame_idx = np.asarray(idx, np.int64)
+        it.frames = it.frames[:0]
+        items.append(it)
+    bank_arr = np.stack(bank) if bank else np.zeros((0, 64, 64, 3), np.uint8)
+    return Episode(spec.task, spec, label, items, bank=bank_arr, length=n, query=query_steps(ep, spec))
+
+
+def featurize_current(ep: dict[str, Any], i: int):
+    """The reader item of a learned interface's context without its tokens (current camera, proprio)."""
+    from memarena.memory import TokenContext
+    from memarena.reference.reader import featurize
+
+    return featurize(TokenContext(current={"wrist": ep["wrist"][i]}, proprio=ep["proprio"][i], tokens=np.zeros((0, 64), np.float32)))
+
+
+# ---- learned interfaces: token paths with gradients -----------------------------------------------
+
+
+def compression_tokens(module, requests: list[tuple[Episode, list[int]]]):
+    """The compressor's tokens at frame indices ``steps`` of each ``(episode, steps)`` request, with
+    gradients: ``(sum of len(steps), 64, d)`` in request order (stride 1, episodes shorter than the
+    memory's capacity: the history is every frame so far). The frames of all requests go through the
+    encoder in one call and all histories through the resampler in one batch, so its batch
+    normalisation sees many episodes (a batch of one episode's decisions would normalise the episode,
+    and what it must remember, away)."""
+    import torch
+
+    from memarena.policies.learned import time_embedding
+
+    lasts = [max(steps) + 1 for _, steps in requests]
+    feats = module.encoder(torch.cat([e.thumbs[:n] for (e, _), n in zip(requests, lasts, strict=True)])).split(lasts)
+    seqs, masks = [], []
+    for (ep, steps), f in zip(requests, feats, strict=True):
+        for t in steps:
+            ages = torch.from_numpy(ep.ages_t[t] - ep.ages_t[: t + 1])
+            seqs.append((f[: t + 1] + time_embedding(ages, module.dim)[:, None, :]).reshape(-1, module.dim))
+            masks.append(torch.ones(t + 1, dtype=torch.bool))
+    pad = torch.nn.utils.rnn.pad_sequence
+    return module.resample(pad(seqs, batch_first=True), pad(masks, batch_first=True))
+
+
+def recurrent_states(cell, eps: list[Episode], window: int, until: int | None = None):
+    """States after every decision of each episode up to frame index ``until`` (default: the longest
+    episode's end), (B, T, 16, d), unrolled with truncated BPTT."""
+    import torch
+
+    from memarena.policies.recurrent import tbptt_segments
+
+    t_max = max(e.length for e in eps) if until is None else until + 1
+    decisions = []
+    for t in range(t_max):
+        frames = torch.stack([e.thumbs[min(t, e.length - 1)] for e in eps])[:, None]
+        decisions.append((frames, torch.zeros(len(eps), 1)))
+    states = [s for seg in tbptt_segments(cell, decisions, window=window) for s in seg]
+    return torch.stack(states, dim=1)
+
+
+def check_replay(memory_name: str, module, ep_raw: dict[str, Any], config: MemoryConfig, atol: float = 1e-4) -> float:
+    """Max |difference| between the training token path and ``memory.read`` on one episode; raises if > atol."""
+    import torch
+
+    was = module.training  # before the memory takes the module: it puts it in eval mode
+    memory = make_memory(memory_name, module=module)
+    module.eval()
+    try:
+        ctxs = replay(memory, ep_raw, config)
+        ep = build_episode(ep_raw, memory_name, config)
+        steps = list(range(ep.length))
+        with torch.no_grad():
+            if memory_name == "compression":
+                mine = compression_tokens(module, [(ep, steps)])
+                theirs = torch.from_numpy(np.stack([c.tokens for c in ctxs]))
+            else:
+                mine = recurrent_states(module, [ep], 4)[0]
+                theirs = torch.from_numpy(np.stack([c.state for c in ctxs]))
+        err = float((mine - theirs).abs().max())
+    finally:
+        module.train(was)
+    if err > atol:
+        raise RuntimeError(f"{memory_name}: training replay differs from memory.read by {err:.2e}")
+    return err
+
+
+# ---- training -----------------------------------------------------------------------------------
+
+
+def _loss(outputs, eps_dec: list[tuple[Episode, int]]):
+    import torch
+
+    losses = []
+    by_head: dict[str, list[int]] = {}
+    for j, (e, _) in enumerate(eps_dec):
+        by_head.setdefault(e.spec.head, []).append(j)
+    for head, idx in by_head.items():
+        out = outputs[head][idx]
+        spec = eps_dec[idx[0]][0].spec
+        if spec.kind == "continuous":
+            target = torch.from_numpy(np.stack([eps_dec[j][0].label[eps_dec[j][1]] for j in idx]))
+            losses.append(torch.nn.functional.mse_loss(out, target, reduction="sum"))
+        else:
+            n = torch.tensor([eps_dec[j][0].spec.n for j in idx])
+            mask = torch.arange(out.shape[1])[None] >= n[:, None]
+            target = torch.tensor([int(eps_dec[j][0].label[eps_dec[j][1]]) for j in idx])
+            losses.append(torch.nn.functional.cross_entropy(out.masked_fill(mask, -1e9), target, reduction="sum"))
+    return sum(losses) / len(eps_dec)
+
+
+def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = "mikasa", tasks: list[str] | None = None,
+          config: TrainConfig | None = None, memory_options: dict[str, Any] | None = None, log=print) -> dict[str, Any]:
+    """Trains a reader for ``memory_name`` and writes the checkpoint to ``output``; returns its metadata."""
+    import torch
+
+    from memarena.reference.reader import ReaderConfig, seeded_reader
+
+    cfg = config or TrainConfig()
+    torch.set_num_threads(cfg.threads)
+    spec_suite = SUITES.get(suite)
+    mcfg = spec_suite.memory
+    files = episode_files(data, tasks)
+    if not files:
+        raise UsageError(f"no recorded episodes under {data}" + (f" for tasks {tasks}" if tasks else ""))
+    t0 = time.perf_counter()
+    raws = [load_episode(f) for f in files]
+    task_names = sorted({r["meta"]["task"] for r in raws})
+    heads = heads_for(task_names)
+    rcfg = ReaderConfig(head_sizes={h: v["size"] for h, v in heads.items()}, head_kinds={h: v["kind"] for h, v in heads.items()},
+                        proprio_dim=int(raws[0]["proprio"].shape[1]))
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    reader = seeded_reader(rcfg, cfg.seed)
+    module = None
+    params = list(reader.parameters())
+    if memory_name in LEARNED:
+        module = make_memory(memory_name, memory_options).module
+        module.train()
+        params += list(module.parameters())
+        err = check_replay(memory_name, module, raws[0], mcfg)
+        log(f"{memory_name}: training replay matches memory.read (max |diff| {err:.1e})")
+    maskable = not getattr(MEMORY.get(memory_name), "reads_privileged", False)  # as the runner checks interventions
+    variants: list[list[Episode]] = []  # per recorded episode: the plain replay, then its masked replays
+    for f, r in zip(files, raws, strict=True):
+        spans = mask_spans(r, latent_for(r["meta"]["task"]), cfg.mask_variants, cfg.seed, f.name) if maskable else []
+        variants.append([build_episode(r, memory_name, mcfg, memory_options, mask=m) for m in [None, *spans]])
+    n_masked = sum(len(v) - 1 for v in variants)
+    log(f"{memory_name}: {len(variants)} episodes ({', '.join(task_names)}) and {n_masked} masked replays "
+        f"built in {time.perf_counter() - t0:.1f}s")
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
+    rng = np.random.default_rng(cfg.seed)
+    reader.train()
+    t1 = time.perf_counter()
+    for step in range(cfg.steps):
+        chosen = []
+        for i in rng.choice(len(variants), size=min(cfg.episodes_per_step, len(variants)), replace=False):
+            v = variants[i]
+            masked = len(v) > 1 and rng.random() < cfg.mask_fraction
+            chosen.append(v[1 + int(rng.integers(len(v) - 1))] if masked else v[0])
+        batch: list[tuple[Episode, int]] = []
+        for e in chosen:  # decisions: mostly memory-dependent ones (query_steps), the rest anywhere
+            k = min(cfg.decisions_per_episode, e.length)
+            q = e.query if e.query is not None and len(e.query) else np.arange(e.length)
+            picks = [int(rng.choice(q)) if rng.random() < cfg.query_fraction else int(rng.integers(e.length)) for _ in range(k)]
+            batch += [(e, t) for t in sorted(set(picks))]
+        tokens = None
+        if memory_name == "compression":  # batch is grouped by episode, in chosen's order
+            tokens = list(compression_tokens(module, [(e, [t for ee, t in batch if ee is e]) for e in chosen]))
+        elif memory_name == "recurrent":
+            states = recurrent_states(module, chosen, cfg.tbptt_window, until=max(t for _, t in batch))
+            pos = {id(e): i for i, e in enumerate(chosen)}
+            tokens = [states[pos[id(e)], t] for e, t in batch]
+        items = [e.items[t] for e, t in batch]
+        frame_feats = None
+        if memory_name not in LEARNED:
+            sizes = [len(e.bank) for e in chosen]  # one encoder call: batch normalisation sees many episodes
+            bank = dict(zip(map(id, chosen), reader.encode_frames(np.concatenate([e.bank for e in chosen])).split(sizes), strict=True))
+            frame_feats = [bank[id(e)][e.items[t].frame_idx] for e, t in batch]
+        out = reader(items, tokens, frame_feats)
+        loss = _loss(out, batch)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step()
+        if step % 50 == 0 or step == cfg.steps - 1:
+            log(f"{memory_name}: step {step}/{cfg.steps} loss {float(loss.detach()):.3f} ({time.perf_counter() - t1:.0f}s)")
+    reader.eval()
+    meta = {
+        "memory": memory_name, "memory_options": json.dumps(memory_options or {}, sort_keys=True), "suite": suite,
+        "tasks": task_names, "latents": json.dumps({t: latent_for(t).as_dict() for t in task_names}, sort_keys=True),
+        "reader_config": json.dumps(rcfg.as_dict(), sort_keys=True), "memory_config_hash": memory_config_hash(mcfg),
+        "data_hash": data_hash(files), "episodes": len(files), "train": json.dumps(asdict(cfg), sort_keys=True),
+        "train_seconds": round(time.perf_counter() - t0, 1),
+    }
+    meta["config_hash"] = stable_hash({k: meta[k] for k in ("memory", "memory_options", "suite", "tasks", "latents",
+                                                             "reader_config", "memory_config_hash", "data_hash", "train")})
+    ckpt = dict(meta)
+    ckpt["reader"] = {k: v.detach().clone() for k, v in reader.state_dict().items()}
+    if module is not None:
+        module.eval()
+        ckpt["state_dict"] = {k: v.detach().clone() for k, v in module.state_dict().items()}
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = output.with_name(f".{output.name}.tmp")
+    torch.save(ckpt, tmp)
+    tmp.rename(output)
+    log(f"{memory_name}: wrote {output} ({output.stat().st_size / 1e6:.2f} MB, config {meta['config_hash']})")
+    return meta
+
+
+# ---- loading --------------------------------------------------------------------------------------
+
+
+@dataclass
+class Loaded:
+    reader: Any
+    meta: dict[str, Any]
+    module_state: dict[str, Any] | None
+    sha256: str
+    path: Path
+
+    def latent(self, task: str) -> LatentSpec:
+        return latent_for(task)
+
+
+def load(path: Path | str) -> Loaded:
+    import torch
+
+    from memarena.reference.reader import Reader, ReaderConfig
+
+    path = Path(path)
+    raw = torch.load(path, map_location="cpu", weights_only=True)
+    rcfg = ReaderConfig(**json.loads(raw["reader_config"]))
+    reader = Reader(rcfg)
+    reader.load_state_dict(raw["reader"])
+    reader.eval()
+    meta = {k: v for k, v in raw.items() if k not in ("reader", "state_dict")}
+    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    return Loaded(reader, meta, raw.get("state_dict"), sha, path)

@@ -1,0 +1,1 @@
+"""Serving and reaching policies over WebSocket + msgpack."""

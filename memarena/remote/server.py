@@ -1,0 +1,370 @@
+"""Serve any registered actor over WebSocket + msgpack (the memarena protocol, ``docs/protocol.md``).
+
+``memarena serve --actor A --suite S --port P`` builds actor ``A`` for suite ``S`` and answers
+``memarena run --actor remote --url ws://HOST:P``. Every connection gets its own actor instance
+(built on first use, kept in a pool and reused by later connections), so ``--workers N`` clients
+never share state; with ``--policy M`` the server also keeps memory interface ``M`` per connection
+and the client relays raw frames (``--policy relay`` on the client side).
+
+Safety: binds 127.0.0.1 unless told otherwise; messages over ``max_message_bytes`` (64 MiB by
+default, ``MEMARENA_MAX_MESSAGE_BYTES`` overrides it) close the connection; malformed, text,
+extension-typed or pickle-bearing messages get an ``error`` reply and a closed connection; a crash
+inside the actor gets an ``error`` reply with its traceback and the connection stays usable for the
+next episode. One bad client never stops the server.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from http import HTTPStatus
+from typing import Any
+
+import numpy as np
+
+from memarena import provenance
+from memarena.episode import ActionSpec, EpisodeKey, Frame
+from memarena.errors import NotInstalled, RemoteError, UsageError
+from memarena.memory import FramesContext, MemoryContext
+from memarena.registry import ACTORS, MEMORY, SUITES
+from memarena.remote import wire
+from memarena.suites import MemoryConfig, SuiteSpec, memory_config_hash
+
+MAX_MESSAGE_ENV = "MEMARENA_MAX_MESSAGE_BYTES"
+CLOSE_POLICY_VIOLATION = 1008
+CLOSE_INTERNAL_ERROR = 1011
+
+
+def max_message_bytes_default() -> int:
+    value = os.environ.get(MAX_MESSAGE_ENV)
+    if not value:
+        return wire.DEFAULT_MAX_MESSAGE_BYTES
+    try:
+        n = int(value)
+    except ValueError as exc:
+        raise UsageError(f"{MAX_MESSAGE_ENV} must be a number of bytes, got {value!r}") from exc
+    if n < 1024:
+        raise UsageError(f"{MAX_MESSAGE_ENV} must be at least 1024 bytes, got {n}")
+    return n
+
+
+class ProtocolViolation(Exception):
+    """The peer sent something the protocol does not allow; the connection is closed after the reply."""
+
+
+def error_message(message: str, tb: str = "", fatal: bool = False, seq: int | None = None) -> dict[str, Any]:
+    return {"type": "error", "v": wire.PROTOCOL_VERSION, "message": message, "traceback": tb, "fatal": fatal, "seq": seq}
+
+
+def memory_config_dict(config: MemoryConfig) -> dict[str, Any]:
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+
+
+class _Session:
+    """One connection's state: its actor, its memory (if the server keeps one) and the episode."""
+
+    def __init__(self, server: PolicyServer):
+        self.server = server
+        self.actor = server._take_actor()
+        self.memory = server._new_memory()
+        self.episode: EpisodeKey | None = None
+        self.decisions = 0
+
+    def close(self) -> None:
+        self.server._return_actor(self.actor)
+
+    def handle(self, msg: Any) -> dict[str, Any]:
+        if not isinstance(msg, dict):
+            raise ProtocolViolation(f"a message must be a map, got {type(msg).__name__}")
+        kind = msg.get("type")
+        v = msg.get("v", wire.PROTOCOL_VERSION)
+        if v != wire.PROTOCOL_VERSION:
+            raise ProtocolViolation(f"protocol version {v!r} is not served here (server speaks {wire.PROTOCOL_VERSION})")
+        if kind == "episode_start":
+            return self.episode_start(msg)
+        if kind == "observation":
+            return self.observation(msg)
+        if kind == "episode_end":
+            return self.episode_end(msg)
+        if kind == "ping":
+            return {"type": "pong", "v": wire.PROTOCOL_VERSION, "seq": msg.get("seq")}
+        raise ProtocolViolation(f"unknown message type {kind!r}; expected episode_start, observation, episode_end or ping")
+
+    def episode_start(self, msg: dict[str, Any]) -> dict[str, Any]:
+        try:
+            key = EpisodeKey(**msg["key"])
+            spec = ActionSpec(**msg["action_spec"])
+            instruction = msg["instruction"]
+        except (KeyError, TypeError) as exc:
+            raise ProtocolViolation(f"malformed episode_start: {type(exc).__name__}: {exc}") from exc
+        if not isinstance(instruction, str):
+            raise ProtocolViolation("episode_start.instruction must be a string")
+        config = self.server.spec.memory
+        if msg.get("memory_config") is not None:
+            try:
+                config = MemoryConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in msg["memory_config"].items()})
+            except (AttributeError, TypeError) as exc:
+                raise ProtocolViolation(f"malformed episode_start.memory_config: {exc}") from exc
+        self.episode, self.decisions = None, 0
+        if self.memory is not None:
+            self.memory.reset(instruction, config)
+        self.actor.reset(key, instruction, spec)
+        self.episode = key
+        return {"type": "ready", "v": wire.PROTOCOL_VERSION, "episode_id": key.id}
+
+    def observation(self, msg: dict[str, Any]) -> dict[str, Any]:
+        if self.episode is None:
+            raise ProtocolViolation("observation before a successful episode_start")
+        ctx, frame, seq = msg.get("context"), msg.get("frame"), msg.get("seq")
+        if not isinstance(frame, Frame):
+            raise ProtocolViolation(f"observation.frame must be a frame, got {type(frame).__name__}")
+        if not isinstance(ctx, MemoryContext):
+            raise ProtocolViolation(f"observation.context must be a memory context, got {type(ctx).__name__}")
+        if self.memory is not None:
+            if not isinstance(ctx, FramesContext):
+                raise ProtocolViolation(f"this server keeps its own memory ({self.server.policy!r}) and needs context "
+                                        f"'frames' (client --policy relay), got {type(ctx).kind!r}")
+            mem_view = _viewer(self.memory)
+            for f in ctx.frames:
+                self.memory.write(mem_view(f))
+            ctx = self.memory.read(mem_view(frame))
+        if not self.server.reads_privileged and frame.privileged:
+            frame = frame.public()
+        t = time.perf_counter()
+        with self.server._infer_lock():
+            actions = self.actor.act(ctx, frame)
+        infer_ms = (time.perf_counter() - t) * 1e3
+        self.decisions += 1
+        return {"type": "action", "v": wire.PROTOCOL_VERSION, "seq": seq, "actions": np.asarray(actions, np.float32),
+                "server_timing": {"infer_ms": infer_ms}}
+
+    def episode_end(self, msg: dict[str, Any]) -> dict[str, Any]:
+        result = msg.get("result")
+        hook = getattr(self.actor, "end_episode", None)
+        if callable(hook) and self.episode is not None:
+            hook(result if isinstance(result, dict) else {})
+        self.episode = None
+        return {"type": "ack", "v": wire.PROTOCOL_VERSION, "decisions": self.decisions}
+
+
+def _viewer(consumer: Any):
+    if getattr(consumer, "reads_privileged", False):
+        return lambda f: f
+    return Frame.public
+
+
+class PolicyServer:
+    """Wraps actor ``actor`` (an ACTORS name) built for ``suite`` and speaks the memarena protocol.
+
+    Args:
+        actor: registered actor name.
+        suite: registered suite name or a :class:`SuiteSpec`.
+        policy: optional memory interface the server keeps (clients then relay raw frames).
+        actor_options / memory_options: keyword options for the actor factory / memory class.
+        max_message_bytes: largest message accepted (and sent); default 64 MiB or ``$MEMARENA_MAX_MESSAGE_BYTES``.
+        serial: one inference at a time across connections (for models that are not thread-safe).
+    """
+
+    def __init__(self, actor: str, suite: str | SuiteSpec, policy: str | None = None,
+                 actor_options: Mapping[str, Any] | None = None, memory_options: Mapping[str, Any] | None = None,
+                 max_message_bytes: int | None = None, serial: bool = False):
+        self.spec = suite if isinstance(suite, SuiteSpec) else SUITES.get(suite)
+        self.actor_name, self.policy = actor, policy
+        self.actor_options, self.memory_options = dict(actor_options or {}), dict(memory_options or {})
+        self.max_message_bytes = int(max_message_bytes or max_message_bytes_default())
+        self._factory = ACTORS.get(actor)
+        self._memory_cls = MEMORY.get(policy) if policy else None
+        self._pool: list[Any] = []
+        self._pool_lock = threading.Lock()
+        self._serial_lock = threading.Lock() if serial else None
+        self.connections = 0
+        first = self._build_actor()  # fail at start, not at the first client
+        memory = self._new_memory()
+        self.reads_privileged = bool(getattr(first, "reads_privileged", False))
+        self.memory_reads_privileged = bool(getattr(memory, "reads_privileged", False))
+        self.model = str(getattr(first, "model_name", "") or getattr(first, "name", actor))
+        self.checkpoint_sha256 = str(getattr(first, "checkpoint_sha256", ""))
+        self.context_kind = "frames" if memory is not None else getattr(first, "context_kind", None)
+        self._pool.append(first)
+
+    # -- actors and memories -----------------------------------------------------------------------
+    def _build_actor(self) -> Any:
+        return self._factory(self.spec, **self.actor_options)
+
+    def _take_actor(self) -> Any:
+        with self._pool_lock:
+            if self._pool:
+                return self._pool.pop()
+            return self._build_actor()
+
+    def _return_actor(self, actor: Any) -> None:
+        with self._pool_lock:
+            self._pool.append(actor)
+
+    def _new_memory(self) -> Any:
+        return self._memory_cls(**self.memory_options) if self._memory_cls else None
+
+    @contextmanager
+    def _infer_lock(self) -> Iterator[None]:
+        if self._serial_lock is None:
+            yield
+        else:
+            with self._serial_lock:
+                yield
+
+    def close(self) -> None:
+        with self._pool_lock:
+            actors, self._pool = self._pool, []
+        for a in actors:
+            close = getattr(a, "close", None)
+            if callable(close):
+                try:
+                    close()
+                except Exception:  # noqa: BLE001 - closing must not hide the shutdown
+                    pass
+
+    # -- protocol ------------------------------------------------------------------------------------
+    def hello(self) -> dict[str, Any]:
+        m = self.spec.memory
+        return {
+            "type": "hello", "v": wire.PROTOCOL_VERSION, "protocol": wire.PROTOCOL, "version": wire.PROTOCOL_VERSION,
+            "model": self.model, "actor": self.actor_name, "suite": self.spec.name,
+            "context": self.context_kind, "server_memory": self.policy,
+            "server_memory_reads_privileged": self.memory_reads_privileged,
+            "cameras": {"history": m.history_camera, "current": list(m.current_cameras)},
+            "action_spec": {"dim": m.action_dim, "horizon": m.horizon},
+            "memory_config": memory_config_dict(m), "memory_config_hash": memory_config_hash(m),
+            "reads_privileged": self.reads_privileged, "checkpoint_sha256": self.checkpoint_sha256,
+            "max_message_bytes": self.max_message_bytes, "harness_version": provenance.harness_version(),
+        }
+
+    def _send(self, ws: Any, msg: dict[str, Any]) -> None:
+        data = wire.pack(msg)
+        if len(data) > self.max_message_bytes:
+            data = wire.pack(error_message(f"reply of {len(data)} bytes exceeds the message limit of "
+                                           f"{self.max_message_bytes} bytes", seq=msg.get("seq")))
+        ws.send(data)
+
+    def handler(self, ws: Any) -> None:
+        """One connection: hello, then request/reply until the client leaves or breaks the protocol."""
+        from websockets.exceptions import ConnectionClosed
+
+        self.connections += 1
+        try:
+            session = _Session(self)
+        except Exception as exc:  # noqa: BLE001 - building an actor failed: tell this client, keep serving
+            try:
+                ws.send(wire.pack(error_message(f"cannot build actor {self.actor_name!r}: {exc}", traceback.format_exc(), True)))
+                ws.close(CLOSE_INTERNAL_ERROR, "cannot build actor")
+            except Exception:  # noqa: BLE001
+                pass
+            return
+        try:
+            self._send(ws, self.hello())
+            while True:
+                try:
+                    data = ws.recv()
+                except ConnectionClosed:
+                    return
+                seq = None
+                try:
+                    msg = wire.unpack(data, self.max_message_bytes)
+                    seq = msg.get("seq") if isinstance(msg, dict) else None
+                    reply = session.handle(msg)
+                except (wire.WireError, ProtocolViolation) as exc:
+                    _log(f"refused a message from {_peer(ws)}: {exc}")
+                    self._send(ws, error_message(str(exc), fatal=True, seq=seq if isinstance(seq, int) else None))
+                    ws.close(CLOSE_POLICY_VIOLATION, "protocol violation"[:120])
+                    return
+                except ConnectionClosed:
+                    return
+                except Exception as exc:  # noqa: BLE001 - the model failed; the client records it, we go on
+                    tb = traceback.format_exc()
+                    _log(f"actor error for {_peer(ws)}: {type(exc).__name__}: {exc}")
+                    self._send(ws, error_message(f"{type(exc).__name__}: {exc}", tb, fatal=False,
+                                                 seq=seq if isinstance(seq, int) else None))
+                    continue
+                self._send(ws, reply)
+        except ConnectionClosed:
+            return
+        finally:
+            session.close()
+
+    # -- transport -------------------------------------------------------------------------------------
+    def _process_request(self, connection: Any, request: Any) -> Any:
+        if request.path == "/healthz":
+            return connection.respond(HTTPStatus.OK, "OK\n")
+        return None
+
+    def make_server(self, host: str = "127.0.0.1", port: int = 8765) -> Any:
+        """A bound ``websockets.sync.server.Server``; call ``serve_forever()`` on it (or use :meth:`start`)."""
+        try:
+            from websockets.sync.server import serve
+        except ImportError as exc:
+            raise NotInstalled("memarena serve needs the websockets package: pip install 'memarena[serve]'") from exc
+        return serve(self.handler, host, port, max_size=self.max_message_bytes, compression=None,
+                     process_request=self._process_request, max_queue=4)
+
+    @contextmanager
+    def start(self, host: str = "127.0.0.1", port: int = 0) -> Iterator[str]:
+        """Serves in a background thread; yields the ``ws://host:port`` URL (tests, benchmarks)."""
+        server = self.make_server(host, port)
+        thread = threading.Thread(target=server.serve_forever, name="memarena-serve", daemon=True)
+        thread.start()
+        try:
+            yield f"ws://{host}:{server.socket.getsockname()[1]}"
+        finally:
+            server.shutdown()
+            thread.join(timeout=10)
+            self.close()
+
+
+def _peer(ws: Any) -> str:
+    try:
+        host, port = ws.remote_address[:2]
+        return f"{host}:{port}"
+    except Exception:  # noqa: BLE001
+        return "?"
+
+
+def _log(text: str) -> None:
+    print(f"memarena serve: {text}", file=sys.stderr, flush=True)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def serve_forever(actor: str, suite: str, host: str = "127.0.0.1", port: int = 8765, policy: str | None = None,
+                  actor_options: Mapping[str, Any] | None = None, memory_options: Mapping[str, Any] | None = None,
+                  max_message_bytes: int | None = None, serial: bool | None = None) -> None:
+    """``memarena serve``: blocks until interrupted. Prints one ``listening on ws://...`` line once bound."""
+    if serial is None:
+        serial = os.environ.get("MEMARENA_SERVE_SERIAL", "") not in ("", "0")
+    server = PolicyServer(actor, suite, policy, actor_options, memory_options, max_message_bytes, serial)
+    try:
+        ws_server = server.make_server(host, port)
+    except OSError as exc:
+        raise RemoteError(f"cannot listen on {host}:{port}: {exc}") from exc
+    bound = ws_server.socket.getsockname()
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        _log(f"warning: listening on {host}, reachable from other machines; the protocol has no authentication")
+    _log(f"listening on ws://{bound[0]}:{bound[1]} serving actor {actor!r} for suite {server.spec.name!r}"
+         f"{f' with memory {policy!r}' if policy else ''} (protocol {wire.PROTOCOL}/{wire.PROTOCOL_VERSION}, "
+         f"max message {server.max_message_bytes} bytes)")
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_interrupt)  # `kill PID` shuts down like Ctrl-C
+    try:
+        ws_server.serve_forever()
+    except KeyboardInterrupt:
+        _log("interrupted; shutting down")
+    finally:
+        ws_server.shutdown()
+        server.close()

@@ -1,0 +1,308 @@
+"""Wire encoding for remote policies: msgpack with numpy arrays encoded explicitly, never pickle.
+
+Two codecs live here:
+
+- the **memarena** codec (:func:`pack` / :func:`unpack`), used by ``memarena serve`` and the
+  ``remote`` actor (see ``docs/protocol.md``). Arrays travel as
+  ``{"__nd__": True, "dtype": "<f4", "shape": [...], "data": <bytes>}``; tuples, memory contexts and
+  frames have their own tagged maps so the receiver rebuilds the same Python types.
+- the **openpi** codec (:func:`openpi_pack` / :func:`openpi_unpack`), byte-compatible with
+  ``openpi_client.msgpack_numpy``: ``{b"__ndarray__": True, b"data", b"dtype", b"shape"}`` and
+  ``{b"__npgeneric__": True, b"data", b"dtype"}``.
+
+Both refuse object, void (structured) and complex dtypes, refuse every msgpack extension type
+(including the timestamp type), accept only ``str``/``bytes`` map keys (``strict_map_key``) and check
+that an array's byte length matches its dtype and shape before touching the buffer. Nothing here
+imports a module named by the sender: a context is rebuilt only into a
+:class:`~memarena.memory.MemoryContext` subclass that is already loaded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from memarena.episode import Frame
+from memarena.memory import MemoryContext
+
+PROTOCOL = "memarena"
+PROTOCOL_VERSION = 1
+DEFAULT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+REJECTED_DTYPE_KINDS = ("O", "V", "c")  # object, void/structured, complex
+
+ND, TUPLE, CONTEXT, FRAME = "__nd__", "__tuple__", "__context__", "__frame__"
+_ND_KEYS = {ND, "dtype", "shape", "data"}
+_MAX_DEPTH = 64
+
+
+class WireError(ValueError):
+    """A message that cannot be encoded or that the receiver refuses to decode."""
+
+
+# ---- dtypes and arrays ------------------------------------------------------------------------
+
+def check_dtype(dtype: Any) -> np.dtype:
+    """Returns ``np.dtype(dtype)``; raises :class:`WireError` for object, void and complex dtypes."""
+    if not isinstance(dtype, (str, np.dtype)):
+        raise WireError(f"array dtype must be a string, got {type(dtype).__name__}")
+    try:
+        dt = np.dtype(dtype)
+    except (TypeError, ValueError) as exc:
+        raise WireError(f"unknown array dtype {dtype!r}") from exc
+    if dt.kind in REJECTED_DTYPE_KINDS or dt.hasobject or dt.fields is not None or dt.subdtype is not None:
+        raise WireError(f"array dtype {dt.str!r} is not allowed (object, void and complex dtypes are refused)")
+    return dt
+
+
+def _array_from(data: Any, dtype: Any, shape: Any, copy: bool = True) -> np.ndarray:
+    dt = check_dtype(dtype)
+    if not isinstance(shape, (list, tuple)) or not all(type(n) is int and n >= 0 for n in shape):
+        raise WireError(f"array shape must be a list of non-negative ints, got {shape!r}")
+    if len(shape) > 32:
+        raise WireError(f"array has {len(shape)} dimensions; at most 32 are allowed")
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"array data must be bytes, got {type(data).__name__}")
+    expected = math.prod(shape) * dt.itemsize
+    if len(data) != expected:
+        raise WireError(f"array data holds {len(data)} bytes, but dtype {dt.str} and shape {list(shape)} need {expected}")
+    arr = np.frombuffer(data, dtype=dt).reshape(shape)
+    return arr.copy() if copy else arr
+
+
+def _array_bytes(arr: np.ndarray) -> memoryview:
+    """A flat byte view of ``arr`` in C order (no copy when it is already contiguous)."""
+    return np.ascontiguousarray(arr).reshape(-1).view(np.uint8).data
+
+
+def _is_torch(obj: Any) -> bool:
+    return type(obj).__module__.startswith("torch") and hasattr(obj, "detach") and hasattr(obj, "numpy")
+
+
+# ---- memarena codec ---------------------------------------------------------------------------
+
+def encode(obj: Any, _depth: int = 0) -> Any:
+    """Turns ``obj`` into a tree of msgpack-native values (the memarena tagging rules)."""
+    if _depth > _MAX_DEPTH:
+        raise WireError(f"value nested deeper than {_MAX_DEPTH} levels")
+    d = _depth + 1
+    if obj is None or isinstance(obj, (bool, int, float, str, bytes)):
+        return obj
+    if isinstance(obj, np.ndarray):
+        dt = check_dtype(obj.dtype)
+        return {ND: True, "dtype": dt.str, "shape": list(obj.shape), "data": _array_bytes(obj)}
+    if isinstance(obj, np.generic):
+        dt = check_dtype(obj.dtype)
+        return {ND: True, "dtype": dt.str, "shape": [], "data": np.asarray(obj).tobytes(), "scalar": True}
+    if _is_torch(obj):
+        arr = obj.detach().cpu().numpy()
+        return {ND: True, "dtype": check_dtype(arr.dtype).str, "shape": list(arr.shape), "data": _array_bytes(arr),
+                "torch": True}
+    if isinstance(obj, MemoryContext):
+        return encode_context(obj, _depth)
+    if isinstance(obj, Frame):
+        return {FRAME: {f.name: encode(getattr(obj, f.name), d) for f in dataclasses.fields(obj)}}
+    if isinstance(obj, Mapping):
+        out = {}
+        for k, v in obj.items():
+            if not isinstance(k, str):
+                raise WireError(f"map keys must be strings, got {type(k).__name__} key {k!r}")
+            out[k] = encode(v, d)
+        return out
+    if isinstance(obj, tuple):
+        return {TUPLE: [encode(v, d) for v in obj]}
+    if isinstance(obj, list):
+        return [encode(v, d) for v in obj]
+    raise WireError(f"cannot encode a value of type {type(obj).__module__}.{type(obj).__qualname__}")
+
+
+def encode_context(ctx: MemoryContext, _depth: int = 0) -> dict[str, Any]:
+    """Any :class:`MemoryContext` dataclass as ``{"__context__": kind, "class": ..., "fields": {...}}``."""
+    cls = type(ctx)
+    fields = {f.name: encode(getattr(ctx, f.name), _depth + 2) for f in dataclasses.fields(ctx)}
+    return {CONTEXT: cls.kind, "class": f"{cls.__module__}:{cls.__qualname__}", "fields": fields}
+
+
+def context_classes() -> dict[str, list[type[MemoryContext]]]:
+    """kind -> loaded :class:`MemoryContext` subclasses of that kind (the base class included)."""
+    found: dict[str, list[type[MemoryContext]]] = {}
+    todo: list[type[MemoryContext]] = [MemoryContext]
+    while todo:
+        cls = todo.pop()
+        found.setdefault(cls.kind, []).append(cls)
+        todo.extend(cls.__subclasses__())
+    return found
+
+
+def _context_class(kind: Any, qualname: Any) -> type[MemoryContext]:
+    if not isinstance(kind, str):
+        raise WireError(f"context kind must be a string, got {type(kind).__name__}")
+    candidates = context_classes().get(kind, [])
+    if not candidates:
+        raise WireError(f"unknown context kind {kind!r}; this side knows {sorted(context_classes())}")
+    for cls in candidates:
+        if f"{cls.__module__}:{cls.__qualname__}" == qualname:
+            return cls
+    return candidates[0]
+
+
+def decode(tree: Any, _depth: int = 0) -> Any:
+    """The inverse of :func:`encode`; raises :class:`WireError` on anything it does not expect."""
+    if _depth > _MAX_DEPTH + 4:
+        raise WireError(f"message nested deeper than {_MAX_DEPTH} levels")
+    d = _depth + 1
+    if tree is None or isinstance(tree, (bool, int, float, str, bytes)):
+        return tree
+    if isinstance(tree, list):
+        return [decode(v, d) for v in tree]
+    if not isinstance(tree, dict):
+        raise WireError(f"unexpected {type(tree).__module__}.{type(tree).__qualname__} in a message")
+    if ND in tree:
+        extra = set(tree) - _ND_KEYS - {"scalar", "torch"}
+        if extra or tree[ND] is not True:
+            raise WireError(f"malformed array: unexpected keys {sorted(extra)}")
+        arr = _array_from(tree.get("data"), tree.get("dtype"), tree.get("shape"))
+        if tree.get("scalar"):
+            return arr[()]
+        if tree.get("torch"):
+            try:
+                import torch
+            except ImportError:
+                return arr
+            return torch.from_numpy(arr)
+        return arr
+    if TUPLE in tree:
+        if len(tree) != 1 or not isinstance(tree[TUPLE], list):
+            raise WireError("malformed tuple")
+        return tuple(decode(v, d) for v in tree[TUPLE])
+    if CONTEXT in tree:
+        return decode_context(tree, _depth)
+    if FRAME in tree:
+        if len(tree) != 1 or not isinstance(tree[FRAME], dict):
+            raise WireError("malformed frame")
+        fields = {k: decode(v, d + 1) for k, v in tree[FRAME].items()}
+        known = {f.name for f in dataclasses.fields(Frame)}
+        if set(fields) - known:
+            raise WireError(f"frame has unknown fields {sorted(set(fields) - known)}")
+        return Frame(**fields)
+    return {k: decode(v, d) for k, v in tree.items()}
+
+
+def decode_context(tree: dict[str, Any], _depth: int = 0) -> MemoryContext:
+    cls = _context_class(tree.get(CONTEXT), tree.get("class"))
+    raw = tree.get("fields")
+    if not isinstance(raw, dict):
+        raise WireError("malformed context: 'fields' must be a map")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(raw) - known
+    if unknown:
+        raise WireError(f"context {cls.__qualname__} ({cls.kind!r}) has no fields {sorted(unknown)}")
+    fields = {k: decode(v, _depth + 2) for k, v in raw.items()}
+    try:
+        return cls(**fields)
+    except TypeError as exc:
+        raise WireError(f"cannot rebuild {cls.__qualname__}: {exc}") from exc
+
+
+def _reject_ext(code: int, data: bytes) -> Any:
+    raise WireError(f"msgpack extension type {code} is not allowed")
+
+
+def packb(tree: Any) -> bytes:
+    """msgpack bytes of an already-encoded tree."""
+    return msgpack.packb(tree, use_bin_type=True, strict_types=False)
+
+
+def unpackb(data: Any, max_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES) -> Any:
+    """Safe msgpack decoding: bytes only, size-limited, str/bytes keys only, no extension types."""
+    if isinstance(data, str):
+        raise WireError("text frames are not part of the protocol; send msgpack as binary frames")
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"expected bytes, got {type(data).__name__}")
+    if max_bytes is not None and len(data) > max_bytes:
+        raise WireError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
+    try:
+        return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=_reject_ext,
+                               timestamp=0)
+    except WireError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - every msgpack failure is one kind of refusal
+        raise WireError(f"not a valid msgpack message: {type(exc).__name__}: {exc}") from exc
+
+
+def pack(obj: Any) -> bytes:
+    """Encodes and packs one message."""
+    return packb(encode(obj))
+
+
+def unpack(data: Any, max_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES) -> Any:
+    """Unpacks and decodes one message; every refusal is a :class:`WireError`."""
+    tree = unpackb(data, max_bytes)
+    try:
+        return decode(tree)
+    except RecursionError as exc:
+        raise WireError("message nested too deeply") from exc
+
+
+# ---- openpi codec (openpi_client.msgpack_numpy) -----------------------------------------------
+
+def _openpi_default(obj: Any) -> Any:
+    if isinstance(obj, (np.ndarray, np.generic)):
+        check_dtype(obj.dtype)
+        if isinstance(obj, np.ndarray):
+            return {b"__ndarray__": True, b"data": _array_bytes(obj), b"dtype": obj.dtype.str, b"shape": obj.shape}
+        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
+    raise WireError(f"cannot encode a value of type {type(obj).__qualname__} for openpi")
+
+
+def _openpi_hook(obj: dict) -> Any:
+    if b"__ndarray__" in obj:
+        shape = obj.get(b"shape")
+        return _array_from(obj.get(b"data"), obj.get(b"dtype"), list(shape) if isinstance(shape, (list, tuple)) else shape)
+    if b"__npgeneric__" in obj:
+        dt = check_dtype(obj.get(b"dtype"))
+        value = obj.get(b"data")
+        if not isinstance(value, (bool, int, float)):
+            raise WireError("malformed numpy scalar")
+        return dt.type(value)
+    return obj
+
+
+def openpi_pack(obj: Any) -> bytes:
+    """Bytes as ``openpi_client.msgpack_numpy.packb`` writes them."""
+    return msgpack.packb(obj, default=_openpi_default, use_bin_type=True)
+
+
+def openpi_unpack(data: Any, max_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES) -> Any:
+    """Decodes what ``openpi_client.msgpack_numpy.unpackb`` decodes, with the same refusals as :func:`unpack`."""
+    if isinstance(data, str):
+        raise WireError("text frame")
+    if max_bytes is not None and len(data) > max_bytes:
+        raise WireError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
+    try:
+        tree = msgpack.unpackb(data, raw=False, strict_map_key=True, object_hook=_openpi_hook, ext_hook=_reject_ext,
+                               timestamp=0)
+    except WireError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise WireError(f"not a valid msgpack message: {type(exc).__name__}: {exc}") from exc
+    _reject_timestamps(tree)
+    return tree
+
+
+def _reject_timestamps(tree: Any, depth: int = 0) -> None:
+    """msgpack decodes extension -1 (timestamp) without calling ``ext_hook``; refuse it here."""
+    if isinstance(tree, msgpack.Timestamp):
+        raise WireError("msgpack extension type -1 (timestamp) is not allowed")
+    if depth > _MAX_DEPTH:
+        raise WireError(f"message nested deeper than {_MAX_DEPTH} levels")
+    if isinstance(tree, dict):
+        for v in tree.values():
+            _reject_timestamps(v, depth + 1)
+    elif isinstance(tree, list):
+        for v in tree:
+            _reject_timestamps(v, depth + 1)

@@ -1,0 +1,130 @@
+"""The controlled comparison of memory interfaces (paper, "Controlled Comparison of Memory Interfaces"),
+at small scale on a CPU: the same reference reader (architecture, data, training budget) read
+through each interface, the same skill executor, the same episodes.
+
+Table data: :func:`comparison_table` joins closed-loop run rows (``memarena run ... --actor
+reference``; one row per episode) with probe results (``memarena probe``; latent accuracy on
+held-out recorded episodes) into one row per (interface, task): success rate with its Wilson 95%
+interval and n, probe accuracy (and with the cue masked / a span without evidence masked where
+probed). Rows are labelled:
+
+* ``oracle``: ``--actor oracle`` (the suite's privileged oracle);
+* ``ceiling``: ``--actor reference --actor-option latent=true`` (the executor with the true
+  latent: no checkpoint, so ``checkpoint_sha256`` is empty);
+* the interface name (``native``, ``retrieval``, ``compression``, ``recurrent``, ``symbolic-gt``) for
+  ``--actor reference`` with its checkpoint; ``current`` is the current-frame floor.
+
+The stored form lives under ``results/comparison/``: ``runs.csv`` (the run rows' key columns) and
+``probe.csv`` (probe rows), written by :func:`memarena.reference.comparison.store`; :func:`load_stored`
+reads them back, :func:`to_markdown` renders the table the report embeds.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from memarena.report.published import RESULTS_DIR
+from memarena.report.stats import wilson_interval
+
+COMPARISON_DIR = RESULTS_DIR / "comparison"  # the stored comparison the report embeds
+
+ORDER = ("oracle", "ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "symbolic", "current")
+RUN_COLUMNS = ("run_id", "suite", "task", "episode_index", "seed", "policy", "actor", "checkpoint_sha256", "intervention",
+               "status", "success", "steps", "termination_reason", "memory_config_hash", "protocol_hash")
+
+
+def label(row: pd.Series) -> str:
+    """The comparison row a run row belongs to (see the module docstring)."""
+    if row["actor"] == "oracle":
+        return "oracle"
+    if row["actor"] == "reference" and not str(row.get("checkpoint_sha256", "") or ""):
+        return "ceiling"
+    return str(row["policy"])
+
+
+def _short(task: str) -> str:
+    return task.replace("-VLA-v0", "")
+
+
+def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> pd.DataFrame:
+    """One row per (interface, task) plus a ``mean`` task per interface.
+
+    ``rows``: run rows (``memarena.run.results.load_runs(...).rows`` or :func:`load_stored`), only
+    ``status == "ok"`` rows count (infrastructure errors and crashes are excluded, as in reports).
+    ``probe``: probe rows with ``memory``, ``task``, ``intervention``, ``accuracy``, ``chance``,
+    ``n_episodes`` (``intervention == "none"`` gives ``probe_accuracy``; ``mask:cue`` and ``mask:delay``
+    give ``probe_mask_cue`` / ``probe_mask_delay``).
+
+    Columns: interface, task, n, successes, success, ci_low, ci_high, probe_accuracy, probe_chance,
+    probe_n, probe_mask_cue, probe_mask_delay.
+    """
+    ok = rows[rows["status"] == "ok"].copy() if "status" in rows else rows.copy()
+    ok = ok[ok["intervention"].fillna("none") == "none"] if "intervention" in ok else ok
+    ok["interface"] = ok.apply(label, axis=1)
+    out = []
+    for (iface, task), g in ok.groupby(["interface", "task"]):
+        k, n = int(g["success"].astype(bool).sum()), len(g)
+        lo, hi = wilson_interval(k, n)
+        out.append({"interface": iface, "task": _short(task), "n": n, "successes": k, "success": k / n if n else float("nan"),
+                    "ci_low": lo, "ci_high": hi})
+    table = pd.DataFrame(out, columns=["interface", "task", "n", "successes", "success", "ci_low", "ci_high"])
+    if probe is not None and len(probe):
+        p = probe.copy()
+        p["task"] = p["task"].map(_short)
+        p["intervention"] = p["intervention"].fillna("none")
+        for name, col in (("none", "probe_accuracy"), ("mask:cue", "probe_mask_cue"), ("mask:delay", "probe_mask_delay")):
+            sel = p[p["intervention"] == name].rename(columns={"memory": "interface", "accuracy": col})
+            cols = ["interface", "task", col] + (["chance", "n_episodes"] if name == "none" else [])
+            sel = sel[cols].rename(columns={"chance": "probe_chance", "n_episodes": "probe_n"})
+            table = table.merge(sel, on=["interface", "task"], how="outer")
+    for col in ("probe_accuracy", "probe_chance", "probe_n", "probe_mask_cue", "probe_mask_delay"):
+        if col not in table:
+            table[col] = float("nan")
+    # per-interface mean over tasks (success pooled over episodes, probe averaged over tasks)
+    means = []
+    for iface, g in table.groupby("interface"):
+        k, n = int(g["successes"].fillna(0).sum()), int(g["n"].fillna(0).sum())
+        lo, hi = wilson_interval(k, n)
+        means.append({"interface": iface, "task": "mean", "n": n, "successes": k, "success": k / n if n else float("nan"),
+                      "ci_low": lo, "ci_high": hi, "probe_accuracy": g["probe_accuracy"].mean(),
+                      "probe_chance": g["probe_chance"].mean(), "probe_n": g["probe_n"].sum(min_count=1),
+                      "probe_mask_cue": g["probe_mask_cue"].mean(), "probe_mask_delay": g["probe_mask_delay"].mean()})
+    table = pd.concat([table, pd.DataFrame(means)], ignore_index=True)
+    rank = {name: i for i, name in enumerate(ORDER)}
+    table["_r"] = table["interface"].map(lambda x: rank.get(x, len(ORDER)))
+    table["_t"] = table["task"].map(lambda x: (1, x) if x == "mean" else (0, x))
+    return table.sort_values(["_r", "interface", "_t"]).drop(columns=["_r", "_t"]).reset_index(drop=True)
+
+
+def to_markdown(table: pd.DataFrame) -> str:
+    """Interfaces as rows, tasks as columns: ``success% [lo, hi] (n) · probe%`` per cell."""
+    def pct(x) -> str:
+        return "–" if pd.isna(x) else f"{100 * x:.0f}"
+
+    tasks = [t for t in dict.fromkeys(table["task"]) if t != "mean"] + ["mean"]
+    lines = ["| interface | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for iface in dict.fromkeys(table["interface"]):
+        cells = []
+        for t in tasks:
+            r = table[(table["interface"] == iface) & (table["task"] == t)]
+            if r.empty:
+                cells.append("")
+                continue
+            r = r.iloc[0]
+            s = "–" if pd.isna(r["n"]) or not r["n"] else f"{pct(r['success'])} [{pct(r['ci_low'])}, {pct(r['ci_high'])}] (n={int(r['n'])})"
+            probe = "" if pd.isna(r["probe_accuracy"]) else f" · probe {pct(r['probe_accuracy'])}"
+            cells.append(s + probe)
+        lines.append(f"| {iface} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Cells: closed-loop success % [Wilson 95%] (episodes) · latent probe accuracy % on held-out recorded episodes.")
+    return "\n".join(lines)
+
+
+def load_stored(directory: Path = COMPARISON_DIR) -> tuple[pd.DataFrame, pd.DataFrame]:
+    directory = Path(directory)
+    rows = pd.read_csv(directory / "runs.csv", keep_default_na=False, dtype={"checkpoint_sha256": str})
+    rows["success"] = rows["success"].astype(str).str.lower().isin(("true", "1"))
+    probe = pd.read_csv(directory / "probe.csv") if (directory / "probe.csv").exists() else pd.DataFrame()
+    return rows, probe

@@ -1,0 +1,109 @@
+"""Leaderboard: per suite, published (reported) and reproduced results ranked by the suite's headline.
+
+The headline column of each suite is the one its layout declares (:func:`memarena.report.layouts.headlines`: RMBench Overall,
+RoboMME AVG, MIKASA Avg, RoboMemArena Average/TSR, LIBERO Avg, LIBERO-Plus Total). Ranked: published
+rows the paper ranks, and reproduced columns that ran the whole protocol without an intervention.
+Everything else is listed unranked with the reason: reference rows, the paper's unranked rows,
+off-protocol runs, interventions, and rows without a headline value. Ties share a rank (1, 2, 2, 4).
+
+Pure functions: :func:`leaderboard` builds plain data; :func:`to_markdown` and :func:`to_json` render it.
+"""
+
+from __future__ import annotations
+
+import json
+
+from memarena.report.layouts import headlines
+from memarena.report.tables import Table
+
+__all__ = ["leaderboard", "to_markdown", "to_json"]
+
+
+def _entry(row, cell, suite: str, table: Table) -> dict:
+    e = cell.estimate if cell is not None else None
+    prov = row.provenance
+    reproduced = row.reproduced
+    entry = {
+        "suite": suite, "method": row.method, "label": row.label if row.reproduced else row.method,
+        "source": "reproduced" if reproduced else "reported",
+        "score": None if cell is None else cell.value,  # at the table's printed precision: ranks as the table
+        "score_unrounded": round(e.value, 6) if e else None,
+        "printed": None if cell is None or reproduced else cell.text,
+        "ci_low": round(e.low, 4) if e else None, "ci_high": round(e.high, 4) if e else None,
+        "n": e.n if e else None, "successes": e.successes if e else None,
+        "ranked": False, "rank": None, "unranked_reason": "",
+        "on_protocol": prov.get("on_protocol", True) if reproduced else None,  # None: as published
+        "memory_family": row.memory_family, "table": table.table,
+        "citation": "" if reproduced else prov.get("citation", ""),
+        "run_ids": prov.get("run_ids", []), "git_shas": prov.get("git_shas", []),
+        "checkpoint_sha256": prov.get("checkpoint_sha256", []), "protocol_hash": prov.get("protocol_hash", []),
+        "is_ours": row.is_ours, "note": row.note,
+    }
+    if entry["score"] is None:
+        entry["unranked_reason"] = "no headline value"
+    elif row.kind == "reference":
+        entry["unranked_reason"] = "reference row (excluded from ranking by the paper)"
+    elif not row.ranked:
+        entry["unranked_reason"] = prov.get("unranked_reason") or "excluded from ranking by the paper"
+    else:
+        entry["ranked"] = True
+    return entry
+
+
+def leaderboard(tables: list[Table]) -> dict[str, dict]:
+    """``{suite: {"table", "column", "entries"}}``; ranked entries first by score, then the unranked."""
+    by_id = {t.table: t for t in tables}
+    out: dict[str, dict] = {}
+    for suite, (table_id, column) in headlines().items():
+        table = by_id.get(table_id)
+        if table is None:
+            continue
+        entries = [_entry(r, r.cells.get(column), suite, table) for r in table.rows]
+        ranked = sorted((e for e in entries if e["ranked"]), key=lambda e: (-e["score"], e["method"]))
+        for i, e in enumerate(ranked):
+            e["rank"] = ranked[i - 1]["rank"] if i and e["score"] == ranked[i - 1]["score"] else i + 1
+        unranked = sorted((e for e in entries if not e["ranked"]),
+                          key=lambda e: (e["score"] is None, -(e["score"] or 0), e["method"]))
+        out[suite] = {"table": table_id, "column": column, "entries": ranked + unranked}
+    return out
+
+
+def _score(e: dict) -> str:
+    if e["score"] is None:
+        return "--"
+    if e["source"] == "reproduced":
+        return f"{e['score']:.1f} [{e['ci_low']:.1f}, {e['ci_high']:.1f}]"
+    return e["printed"]
+
+
+def _provenance(e: dict) -> str:
+    if e["source"] == "reproduced":
+        runs = ", ".join(e["run_ids"]) or "?"
+        shas = ", ".join(s[:10] for s in e["git_shas"]) or "?"
+        return f"run {runs}; git {shas}"
+    if e["citation"]:
+        return f"cite `{e['citation']}`"
+    return "source paper (own result)" if e["is_ours"] else "no citation printed"
+
+
+def to_markdown(board: dict[str, dict]) -> str:
+    """``reports/leaderboard.md``."""
+    lines = ["# Leaderboard\n\n",
+             "Reported = printed in the source paper; reproduced = run with this harness († in the tables), "
+             "score with its Wilson 95% interval. Only the paper's ranked rows and reproduced runs of the full "
+             "protocol without a history intervention are ranked; the rest is listed unranked with the reason.\n"]
+    for suite, block in board.items():
+        lines.append(f"\n## {suite} — `{block['table']}` {block['column']}\n\n")
+        lines.append("| rank | method | source | score (%) | n | protocol | provenance | unranked because |\n")
+        lines.append("|---|---|---|---|---|---|---|---|\n")
+        for e in block["entries"]:
+            method = e["label"] + (" †" if e["source"] == "reproduced" else "")
+            protocol = {None: "as published", True: "standard", False: "off-protocol"}[e["on_protocol"]]
+            lines.append(f"| {e['rank'] or '–'} | {method} | {e['source']} | {_score(e)} | {e['n'] or ''} | "
+                         f"{protocol} | {_provenance(e)} | {e['unranked_reason']} |\n")
+    return "".join(lines)
+
+
+def to_json(board: dict[str, dict]) -> str:
+    """``reports/leaderboard.json``: the same data, deterministic (sorted keys, no timestamps)."""
+    return json.dumps({"schema": "memarena-leaderboard/1", "suites": board}, indent=1, sort_keys=True) + "\n"

@@ -1,0 +1,1 @@
+"""Running a suite: configuration, planning, the episode loop, backends, rows."""

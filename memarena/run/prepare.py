@@ -1,0 +1,182 @@
+"""Preparing a run: resolve names, plan keys, check the run directory and write its manifest.
+
+Everything that can be wrong with a run's input is found here, before any episode: unknown names
+(with a suggestion), options a memory or actor does not take, a suite that cannot run on this
+machine, a run directory written by another configuration or shard.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from memarena import provenance
+from memarena.doctor import preflight
+from memarena.episode import EpisodeKey
+from memarena.errors import ConfigMismatch, NotInstalled, UsageError
+from memarena.registry import ACTORS, MEMORY, SUITES, load_plugins
+from memarena.run import interventions, results, video
+from memarena.run.config import RunConfig
+from memarena.run.plan import Plan, make_plan
+from memarena.run.results import ResultsWriteError
+from memarena.run.shards import shard_suffix
+from memarena.suites import SuiteSpec, memory_config_hash, protocol_hash, stable_hash
+
+
+def construct(factory: Any, kind: str, name: str, options: dict[str, Any], *args: Any) -> Any:
+    """Builds a memory or actor; an option it does not take is the user's error, not a traceback."""
+    try:
+        return factory(*args, **options)
+    except TypeError as exc:
+        if options and "argument" in str(exc):
+            raise UsageError(f"{kind} {name!r} does not accept options {sorted(options)}: {exc}") from exc
+        raise
+
+
+
+@dataclass
+class Prepared:
+    """A resolved, validated run: what to execute and where rows go."""
+
+    spec: SuiteSpec
+    config: RunConfig
+    plan: Plan
+    run_dir: Path
+    config_hash: str
+    todo: list[EpisodeKey]
+    already_done: int
+    keys: tuple[EpisodeKey, ...] = ()  # this shard's planned keys (the whole plan when unsharded)
+
+    def __post_init__(self) -> None:
+        if not self.keys:
+            self.keys = self.plan.keys
+
+    @property
+    def shard(self) -> tuple[int, int]:
+        return self.config.shard_id, self.config.num_shards
+
+
+def resolve_suite(name_or_spec: str | SuiteSpec) -> SuiteSpec:
+    return name_or_spec if isinstance(name_or_spec, SuiteSpec) else SUITES.get(name_or_spec)
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "-" for c in text)[:40]
+
+
+def base_run_name(config: RunConfig, spec: SuiteSpec, config_hash: str) -> str:
+    return config.run_name or "-".join(
+        [_slug(spec.name), _slug(config.policy), _slug(config.actor)]
+        + ([_slug(config.intervention)] if config.intervention != "none" else []) + [config_hash[:8]])
+
+
+def _check_execution_options(config: RunConfig) -> None:
+    if config.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {config.workers}")
+    if config.backend not in ("local", "ray"):
+        raise UsageError(f"--backend must be 'local' or 'ray', got {config.backend!r}")
+    if config.retries < 0:
+        raise UsageError(f"--retries must be at least 0, got {config.retries}")
+    if config.episode_timeout_s is not None and not config.episode_timeout_s > 0:
+        raise UsageError(f"--episode-timeout must be a positive number of seconds, got {config.episode_timeout_s}")
+    if config.num_shards < 1 or not 0 <= config.shard_id < config.num_shards:
+        raise UsageError(f"--shard-id must lie in [0, --num-shards) and --num-shards be >= 1, got "
+                         f"--shard-id {config.shard_id} --num-shards {config.num_shards}")
+    if video.parse_mode(config.record_video).enabled:
+        video.require_encoder()
+    if config.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError as exc:
+            raise NotInstalled(f"--backend ray needs Ray ({exc}). Install it with: pip install 'memarena[ray]'") from exc
+
+
+def prepare(config: RunConfig, spec: SuiteSpec | None = None) -> Prepared:
+    """Resolves names (unknown ones raise with a suggestion), plans keys and checks the run directory.
+
+    With ``num_shards > 1`` the run directory is ``<name>-shard<i>of<n>`` and runs keys
+    ``i, i+n, i+2n, ...`` of the plan; its manifest records the whole plan and the shard.
+    """
+    load_plugins(list(config.plugins))
+    spec = spec or resolve_suite(config.suite)
+    if config.actor is None:
+        config = dataclasses.replace(config, actor=spec.default_actor)
+    MEMORY.get(config.policy), ACTORS.get(config.actor)  # fail on unknown names before any work
+    defaults = getattr(ACTORS.get(config.actor), "option_defaults", None)
+    if callable(defaults):  # options the actor needs for this memory, unless the user set them
+        given = defaults(spec, config.policy, dict(config.actor_options))
+        config = dataclasses.replace(config, **{
+            field_: dict(given.get(field_, {})) | dict(getattr(config, field_))
+            for field_ in ("memory_options", "actor_options")})
+    if config.intervention != "none":
+        interventions.parse(config.intervention).check(MEMORY.get(config.policy))
+    construct(MEMORY.get(config.policy), "memory interface", config.policy, config.memory_options)
+    _check_execution_options(config)
+    plan = make_plan(spec.card, config.tasks, config.episodes, config.limit)
+    if not (config.backend == "ray" and config.ray_runtime_env):  # a runtime_env brings its own packages
+        preflight(spec, spec.adapter_options | config.adapter_options)  # before any row or manifest is written
+    identity = config.identity() | {"protocol_hash": protocol_hash(spec.card), "memory_config_hash": memory_config_hash(spec.memory)}
+    config_hash = stable_hash(identity)
+    base = base_run_name(config, spec, config_hash)
+    name = base + shard_suffix(config.shard_id, config.num_shards)
+    run_dir = Path(config.output) / name
+    keys = plan.keys[config.shard_id::config.num_shards]
+    shard = {"id": config.shard_id, "count": config.num_shards, "keys": [k.id for k in keys]}
+    manifest = results.read_manifest(run_dir)
+    if manifest is not None and manifest.get("config_hash") != config_hash:
+        raise ConfigMismatch(
+            f"{run_dir} was written by another configuration (hash {manifest.get('config_hash')}, now {config_hash}); "
+            "choose another --output or --run-name"
+        )
+    if manifest is not None and manifest.get("shard", {"id": 0, "count": 1}) | {"keys": shard["keys"]} != shard:
+        raise ConfigMismatch(f"{run_dir} holds shard {manifest.get('shard', {}).get('id')} of "
+                             f"{manifest.get('shard', {}).get('count')}, not shard {config.shard_id} of {config.num_shards}")
+    done = done_keys(run_dir, config.retry_errors)
+    done_here = done & set(shard["keys"])
+    if done_here and not config.resume:
+        raise UsageError(f"{run_dir} already holds {len(done_here)} of {len(keys)} rows; pass --resume to continue it")
+    todo = [k for k in keys if k.id not in done]
+    if manifest is None:
+        try:
+            results.write_manifest(run_dir, {
+                "run_id": name, "config_hash": config_hash, "config": json.loads(json.dumps(identity, default=str)),
+                "planned": [k.as_dict() for k in plan.keys], "on_protocol": plan.on_protocol, "shard": shard,
+                "invocation": _invocation(config, base),
+                "created_at": provenance.now(), "harness_version": provenance.harness_version(), "git_sha": provenance.git_state()[0],
+            })
+        except OSError as exc:
+            raise ResultsWriteError(run_dir, exc) from exc
+    video.clean_stale(run_dir)
+    return Prepared(spec, config, plan, run_dir, config_hash, todo, len(keys) - len(todo), keys=tuple(keys))
+
+
+def _invocation(config: RunConfig, base_name: str) -> dict[str, Any]:
+    """The unhashed options a completion command (``memarena merge``) needs to re-create this run."""
+    return {"output": str(config.output), "run_name": config.run_name, "base_name": base_name,
+            "plugins": list(config.plugins), "workers": config.workers, "backend": config.backend,
+            "ray_address": config.ray_address, "record_video": config.record_video, "retries": config.retries,
+            "episode_timeout_s": config.episode_timeout_s}
+
+
+def done_keys(run_dir: Path, retry_errors: bool) -> set[str]:
+    """Episode ids with a readable row; unreadable files are moved aside so their key runs again."""
+    edir = results.episodes_dir(run_dir)
+    if not edir.is_dir():
+        return set()
+    for stale in edir.glob(".*.tmp"):  # left by a writer killed mid-write; never a row
+        stale.unlink(missing_ok=True)
+    done = set()
+    for path in edir.glob("*.parquet"):
+        try:
+            row = results.read_row_file(path)
+        except results.CorruptResult as exc:
+            path.rename(path.with_suffix(".parquet.corrupt"))
+            print(f"warning: {exc}; moved aside, its episode runs again")
+            continue
+        if retry_errors and row["status"].iloc[0] != results.STATUS_OK:
+            continue
+        done.add(path.stem)
+    return done

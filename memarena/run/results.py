@@ -1,0 +1,262 @@
+"""Per-episode result rows: schema, atomic writes, run manifests and a merging loader.
+
+Layout of a run directory::
+
+    <run_dir>/manifest.json            the planned EpisodeKeys and the full configuration
+    <run_dir>/episodes/<key.id>.parquet one row per finished episode, written atomically
+
+A row file either exists whole or not at all (temp file + fsync + rename), so a run killed at any
+moment resumes without losing or duplicating a row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from memarena.errors import ConfigMismatch, CorruptResult, MemarenaError
+
+SCHEMA_VERSION = 1
+
+# Row statuses. Infrastructure errors (assets missing, no renderer) are counted but never enter a
+# success rate; "error" means the episode crashed (policy or simulator) and counts as a failure.
+STATUS_OK, STATUS_ERROR, STATUS_INFRA = "ok", "error", "infra_error"
+
+
+@dataclass
+class EpisodeRow:
+    """One finished (or crashed) episode with full provenance. Times in seconds unless suffixed."""
+
+    # keys
+    run_id: str
+    suite: str
+    task: str
+    category: str
+    episode_index: int
+    seed: int
+    episode_id: str
+    # policy and memory
+    policy: str
+    actor: str
+    memory_interface: str = ""
+    checkpoint_sha256: str = ""
+    intervention: str = "none"
+    memory_config_hash: str = ""
+    # protocol
+    protocol_hash: str = ""
+    protocol_version: str = ""
+    on_protocol: bool = True
+    # outcome
+    status: str = STATUS_OK
+    success: bool = False
+    stages_done: int = 0
+    stages_total: int = 0
+    steps: int = 0
+    max_steps: int = 0
+    termination_reason: str = ""
+    failure_reason: str = ""
+    # cost
+    wall_time_s: float = 0.0
+    env_time_s: float = 0.0
+    decisions: int = 0
+    decision_latency_ms_p50: float = 0.0
+    decision_latency_ms_p95: float = 0.0
+    memory_bytes_peak: int = 0
+    tokens_per_decision_mean: float = 0.0
+    tokens_per_decision_max: int = 0
+    # provenance
+    harness_version: str = ""
+    git_sha: str = ""
+    git_dirty: bool = False
+    packages: str = "{}"
+    host: str = ""
+    started_at: str = ""
+    finished_at: str = ""
+    task_attrs: str = "{}"
+    info: str = "{}"
+    video_path: str = ""
+    video_sha256: str = ""
+    schema_version: int = SCHEMA_VERSION
+
+    @property
+    def counts(self) -> bool:
+        """Whether this row enters a success rate (infrastructure errors never do)."""
+        return self.status != STATUS_INFRA
+
+
+ROW_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeRow))
+_ARROW_TYPES = {bool: pa.bool_(), int: pa.int64(), float: pa.float64(), str: pa.string()}
+ROW_SCHEMA = pa.schema([(f.name, _ARROW_TYPES[{"bool": bool, "int": int, "float": float, "str": str}[f.type]])
+                        for f in dataclasses.fields(EpisodeRow)])
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@functools.cache
+def _file_mode() -> int:
+    """The mode ``open()`` would give a new file (0o666 less the umask); ``mkstemp`` makes 0o600."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Writes ``data`` to ``path`` so that readers see the old file, or the new one whole."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), _file_mode())  # others on a shared cluster can read the results
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def episodes_dir(run_dir: Path) -> Path:
+    return Path(run_dir) / "episodes"
+
+
+def row_path(run_dir: Path, episode_id: str) -> Path:
+    return episodes_dir(run_dir) / f"{episode_id}.parquet"
+
+
+def write_row(run_dir: Path, row: EpisodeRow) -> Path:
+    """Writes one row atomically as ``episodes/<episode_id>.parquet``; returns its path."""
+    table = pa.Table.from_pylist([dataclasses.asdict(row)], schema=ROW_SCHEMA)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    path = row_path(run_dir, row.episode_id)
+    atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    return path
+
+
+def write_manifest(run_dir: Path, manifest: dict[str, Any]) -> None:
+    atomic_write_bytes(Path(run_dir) / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True).encode())
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any] | None:
+    path = Path(run_dir) / "manifest.json"
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise CorruptResult(f"{path}: manifest is not valid JSON ({exc})") from exc
+
+
+def read_row_file(path: Path) -> pd.DataFrame:
+    """Reads one row file; raises :class:`CorruptResult` naming the file if it cannot be read."""
+    try:
+        df = pq.read_table(path).to_pandas()
+    except Exception as exc:  # pyarrow raises several types for truncated or foreign files
+        raise CorruptResult(f"{path}: cannot read parquet row ({type(exc).__name__}: {exc})") from exc
+    missing = {"suite", "task", "episode_index", "seed", "success", "status"} - set(df.columns)
+    if missing or len(df) != 1:
+        raise CorruptResult(f"{path}: not a memarena row (missing {sorted(missing)}, {len(df)} rows)")
+    return df
+
+
+@dataclass
+class LoadedRuns:
+    """Rows from one or more run directories, plus the files that could not be read."""
+
+    rows: pd.DataFrame
+    problems: list[str] = field(default_factory=list)
+    run_dirs: list[Path] = field(default_factory=list)
+
+
+def find_run_dirs(paths: list[Path]) -> list[Path]:
+    """Run directories at or below ``paths`` (a run directory holds ``manifest.json`` or ``episodes/``)."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if (p / "manifest.json").exists() or (p / "episodes").is_dir():
+            found.append(p)
+        elif p.is_dir():
+            found.extend(sorted({m.parent for m in p.rglob("manifest.json")} | {e.parent for e in p.rglob("episodes") if e.is_dir()}))
+    return sorted(dict.fromkeys(found))
+
+
+def read_run(run_dir: Path) -> tuple[pd.DataFrame, list[str]]:
+    """All readable rows of one run directory and a message for each unreadable file."""
+    frames, problems = [], []
+    for path in sorted(episodes_dir(run_dir).glob("*.parquet")):
+        try:
+            frames.append(read_row_file(path))
+        except CorruptResult as exc:
+            problems.append(str(exc))
+    rows = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(ROW_FIELDS))
+    return rows, problems
+
+
+# The columns that identify a report column: one policy configuration on one suite.
+COLUMN_KEYS = ("suite", "policy", "actor", "intervention", "checkpoint_sha256")
+
+
+def load_runs(paths: list[Path]) -> LoadedRuns:
+    """Merges run directories; refuses rows of one column whose protocol or memory hashes differ.
+
+    Unreadable row files are reported in ``problems`` (each naming its file) and every other row is
+    kept. An EpisodeKey present twice in one column (the same run merged twice) is kept once.
+    """
+    run_dirs = find_run_dirs(paths)
+    frames, problems = [], []
+    for run_dir in run_dirs:
+        rows, bad = read_run(run_dir)
+        frames.append(rows)
+        problems.extend(bad)
+    rows = pd.concat([f for f in frames if len(f)], ignore_index=True) if any(len(f) for f in frames) else pd.DataFrame(columns=list(ROW_FIELDS))
+    for col in ROW_FIELDS:  # rows of an older schema gain the new columns with defaults
+        if col not in rows.columns:
+            rows[col] = EpisodeRow.__dataclass_fields__[col].default
+    check_consistent(rows)
+    rows = rows.drop_duplicates(subset=[*COLUMN_KEYS, "task", "episode_index", "seed"], keep="first").reset_index(drop=True)
+    return LoadedRuns(rows=rows, problems=problems, run_dirs=run_dirs)
+
+
+def check_consistent(rows: pd.DataFrame) -> None:
+    if rows.empty:
+        return
+    for keys, group in rows.groupby(list(COLUMN_KEYS), dropna=False):
+        for h in ("protocol_hash", "memory_config_hash"):
+            values = sorted(group[h].dropna().unique())
+            if len(values) > 1:
+                runs = sorted(group["run_id"].unique())
+                raise ConfigMismatch(
+                    f"rows for {dict(zip(COLUMN_KEYS, keys))} mix {h} values {values} (runs {runs}); "
+                    "report them from separate run directories or re-run under one protocol"
+                )
+
+
+class ResultsWriteError(MemarenaError):
+    """A row (or the manifest) could not be written, e.g. the results disk is full. The run stops;
+    every row written before stays intact and no partial file is left."""
+
+    def __init__(self, run_dir: Path, error: BaseException | str, summary: Any = None):
+        self.run_dir, self.summary = Path(run_dir), summary
+        edir = episodes_dir(run_dir)
+        written = len(list(edir.glob("*.parquet"))) if edir.is_dir() else 0
+        super().__init__(
+            f"cannot write results under {run_dir}: {error}. The run stopped; the {written} rows already in "
+            f"{edir} are intact and no partial file was left. Free space (or fix permissions), then rerun "
+            "the same command with --resume")

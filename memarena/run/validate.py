@@ -1,0 +1,50 @@
+"""``memarena validate``: every registered card is well formed and a configuration's names resolve."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from memarena.errors import MemarenaError
+from memarena.registry import ACTORS, MEMORY, SUITES
+from memarena.suites import SuiteSpec
+
+
+def card_problems(spec: SuiteSpec) -> list[str]:
+    card, mem, problems = spec.card, spec.memory, []
+    names = [t.name for t in card.tasks]
+    if len(set(names)) != len(names):
+        problems.append(f"{card.name}: duplicate task names")
+    for t in card.tasks:
+        if t.max_steps < 1 or t.episodes < 1:
+            problems.append(f"{card.name}/{t.name}: max_steps and episodes must be positive")
+        try:
+            json.dumps(t.attrs)
+        except TypeError:
+            problems.append(f"{card.name}/{t.name}: attrs must be plain JSON data")
+    if card.success not in ("once", "at_end"):
+        problems.append(f"{card.name}: success must be 'once' or 'at_end', got {card.success!r}")
+    if not 1 <= mem.execute_steps <= mem.horizon:
+        problems.append(f"{card.name}: execute_steps {mem.execute_steps} must lie in [1, H={mem.horizon}]")
+    if abs(mem.control_hz - card.control_hz) > 1e-9:
+        problems.append(f"{card.name}: memory f_c {mem.control_hz} Hz differs from the card's {card.control_hz} Hz")
+    if ":" not in spec.adapter:
+        problems.append(f"{card.name}: adapter must be 'module:object', got {spec.adapter!r}")
+    return problems
+
+
+def validate_all(config: dict[str, Any]) -> list[str]:
+    """Problems found, one line each; an empty list means valid."""
+    problems: list[str] = []
+    for name in SUITES.names():
+        try:
+            problems += card_problems(SUITES.get(name))
+        except (MemarenaError, ImportError, AttributeError) as exc:
+            problems.append(f"suite {name}: {exc}")
+    for key, registry in (("suite", SUITES), ("policy", MEMORY), ("actor", ACTORS)):
+        if key in config:
+            try:
+                registry.get(config[key])
+            except (MemarenaError, ImportError, AttributeError) as exc:
+                problems.append(f"{key}: {exc}")
+    return problems
