@@ -7,6 +7,8 @@ from pathlib import Path
 import typer
 
 from memarena.cli.app import app, console, out
+from memarena.cli.options import PluginOpt
+from memarena.registry import load_plugins
 from memarena.report.render import render_report
 
 
@@ -14,8 +16,10 @@ from memarena.report.render import render_report
 def report(
     runs: list[Path] = typer.Argument(None, help="Run directories or folders holding them (default: results/runs)."),
     output: Path = typer.Option(Path("reports"), "--output", "-o", help="Where the report files go."),
+    plugin: list[str] = PluginOpt,
 ) -> None:
     """Render tables of reproduced runs (and published baselines) into OUTPUT."""
+    load_plugins(plugin)
     result = render_report(runs or [Path("results/runs")], output)
     shown = [p for p in result.written if Path(p).name in ("index.html", "summary.md", "leaderboard.md", "tables.md")]
     out.print(f"wrote {len(result.written)} files to {output}/: " + ", ".join(Path(p).name for p in shown))

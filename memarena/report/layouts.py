@@ -13,7 +13,7 @@ from memarena.registry import SUITES
 from memarena.suites import ReportLayout
 
 __all__ = ["PUBLISHED_ONLY", "layouts", "label", "reproduced_tables", "task_columns", "category_columns",
-           "headlines", "published_suites"]
+           "headlines", "own_table_id", "published_suites"]
 
 #: Suites the paper reports that no simulator here runs (published data only).
 PUBLISHED_ONLY = ("real-world",)
@@ -49,9 +49,21 @@ def category_columns() -> dict[str, dict[str, tuple[str, ...]]]:
     return {table: cols for lay in layouts().values() for table, cols in lay.category_columns.items()}
 
 
+def own_table_id(suite: str) -> str:
+    """The table of a suite that has no published tables (its tasks and their mean, reproduced rows only)."""
+    return f"tab:{suite}"
+
+
 def headlines() -> dict[str, tuple[str, str]]:
-    """Suite -> the (table, column) it is ranked by (leaderboard, radar), in the report's order."""
-    return {suite: lay.headline for suite, lay in layouts().items() if lay.headline}
+    """Suite -> the (table, column) it is ranked by (leaderboard, radar), in the report's order: the
+    declared headline, or the mean over tasks of a suite's own table."""
+    out = {}
+    for suite, lay in layouts().items():
+        if lay.headline:
+            out[suite] = lay.headline
+        elif not lay.tables:
+            out[suite] = (own_table_id(suite), "Avg")
+    return out
 
 
 def label(suite: str) -> str:

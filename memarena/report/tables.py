@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from memarena.report.layouts import category_columns, reproduced_tables, task_columns
+from memarena.registry import SUITES
+from memarena.report.layouts import category_columns, layouts, own_table_id, reproduced_tables, task_columns
 from memarena.report.paired import column_label
 from memarena.report.stats import wilson_interval
 from memarena.run.results import COLUMN_KEYS, STATUS_INFRA
@@ -216,12 +217,15 @@ def reproduced_estimates(rows: pd.DataFrame, suite: str, columns: pd.DataFrame) 
     return est
 
 
+def _columns_of(rows: pd.DataFrame) -> list[tuple[dict, pd.DataFrame]]:
+    return [(dict(zip(COLUMN_KEYS, keys)), g) for keys, g in rows.groupby(list(COLUMN_KEYS), sort=True, dropna=False)]
+
+
 def reproduced_columns(rows: pd.DataFrame) -> list[tuple[dict, pd.DataFrame]]:
     """(column key values, rows) per reproduced policy column of the published suites."""
     if rows.empty:
         return []
-    rows = rows[rows["suite"].isin(list(reproduced_tables()))]
-    return [(dict(zip(COLUMN_KEYS, keys)), g) for keys, g in rows.groupby(list(COLUMN_KEYS), sort=True, dropna=False)]
+    return _columns_of(rows[rows["suite"].isin(list(reproduced_tables()))])
 
 
 def ranked_reproduced(rows: pd.DataFrame) -> tuple[bool, str]:
@@ -297,8 +301,34 @@ def build_table(table: str, published: pd.DataFrame, columns: pd.DataFrame,
     return out
 
 
+def own_table(suite: str, runs: pd.DataFrame) -> Table | None:
+    """The table of a suite with a layout but no published tables: one column per card task and
+    ``Avg``, their mean (filled only when every task has counted episodes), reproduced rows only."""
+    rows = runs[runs["suite"] == suite]
+    if rows.empty:
+        return None
+    spec = SUITES.get(suite)
+    tasks = [t.name for t in spec.card.tasks]
+    table = Table(own_table_id(suite), suite, f"{spec.label} success rates (%): reproduced runs (no published baseline)",
+                  [ColumnSpec(t, t, "", "task", "success_rate", 1) for t in tasks]
+                  + [ColumnSpec("Avg", "Avg", "", "average", "success_rate", 1)], [])
+    for key, group in _columns_of(rows):
+        rates = _task_rates(group, "success_rate")
+        est = {(table.table, r["task"]): _estimate(r["rate"], r["k"], r["n"]) for r in rates.to_dict("records")}
+        if set(rates["task"]) >= set(tasks):
+            est[(table.table, "Avg")] = _estimate(float(rates["rate"].mean()), int(rates["k"].sum()), int(rates["n"].sum()))
+        table.rows.append(_reproduced_row(table, key, group, est))
+    apply_emphasis(table)
+    return table
+
+
 def build_tables(published: pd.DataFrame, columns: pd.DataFrame, runs: pd.DataFrame | None = None) -> list[Table]:
-    """Every published table, in the order of columns.csv."""
+    """Every published table, in the order of columns.csv, then the own tables of suites that have
+    a layout but no published tables (where they have rows)."""
     order = list(dict.fromkeys(columns["table"]))
     present = set(published["table"])
-    return [build_table(t, published, columns, runs) for t in order if t in present]
+    tables = [build_table(t, published, columns, runs) for t in order if t in present]
+    if runs is not None and not runs.empty:
+        own = [own_table(s, runs) for s, lay in layouts().items() if not lay.tables]
+        tables += [t for t in own if t is not None]
+    return tables
