@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from memarena.doctor import Check
 from memarena.episode import ActionSpec, EpisodeKey, Frame, StepResult
 from memarena.errors import AssetsMissing, NotInstalled, UnknownName, UsageError
 from memarena.suites import SuiteSpec
@@ -118,6 +119,31 @@ def missing_assets(env_id: str) -> AssetsMissing | None:
                 )
             break
     return None
+
+
+def doctor_checks(spec: SuiteSpec) -> list[Check]:
+    """Per task of the card: whether the assets it needs are on this machine, with the fix."""
+    import importlib.util
+
+    if importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None:
+        return []  # the module checks already say what to install
+    import mikasa_robo_suite.vla.memory_envs  # noqa: F401 - registers the -VLA-v0 ids (imports mani_skill, not a GPU)
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    checks, fine = [], 0
+    for task in spec.card.tasks:
+        if task.name not in REGISTERED_ENVS:
+            checks.append(Check(f"task {task.name}", False, "not registered by mikasa-robo-suite", spec.install_hint))
+            continue
+        missing = missing_assets(task.name)
+        if missing is None:
+            fine += 1
+        else:
+            checks.append(Check(f"assets of {task.name}", False, missing.what, missing.how))
+    checks.insert(0, Check(f"assets of {fine} of {len(spec.card.tasks)} tasks", fine == len(spec.card.tasks),
+                           "present" if fine == len(spec.card.tasks) else "the others are listed below",
+                           "" if fine == len(spec.card.tasks) else "episodes of those tasks become infrastructure errors"))
+    return checks
 
 
 class MikasaAdapter:

@@ -64,7 +64,12 @@ class RenderingUnavailable(MemarenaError):
 
 
 class CorruptResult(MemarenaError):
-    """A result file that cannot be read; names the file so nothing else is lost."""
+    """A result file that cannot be read, or whose contents break the row schema; names the file so
+    nothing else is lost."""
+
+
+class UnsafePath(UsageError):
+    """A path taken from input (a run name, a row's ``video_path``) that would leave its directory."""
 
 
 class RemoteError(MemarenaError):

@@ -8,13 +8,17 @@ names imports no simulator. Third-party packages register through entry points
 
 from __future__ import annotations
 
+import ast
 import importlib
+import importlib.util
+import inspect
 import os
 from collections.abc import Callable, Iterator
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import Any, Generic, TypeVar
 
-from memarena.errors import NotInstalled, UnknownName, UsageError
+from memarena.errors import MemarenaError, NotInstalled, UnknownName, UsageError
 
 T = TypeVar("T")
 
@@ -92,8 +96,31 @@ class Registry(Generic[T]):
         entry = self._entries[name]
         return entry if isinstance(entry, str) else f"{entry.__module__}:{getattr(entry, '__qualname__', entry)}"
 
+    def summary(self, name: str) -> str:
+        """The first line of an entry's docstring, read from its source without importing it (so
+        listing never imports a simulator or torch); an object already loaded gives its ``__doc__``."""
+        self._load_entry_points()
+        entry = self._resolved.get(name, self._entries[name])
+        if not isinstance(entry, str):
+            return _first_line(inspect.getdoc(entry) or "")
+        module, _, attr = entry.partition(":")
+        try:
+            spec = importlib.util.find_spec(module)
+            tree = ast.parse(Path(spec.origin).read_text()) if spec and spec.origin else None
+        except (ImportError, ValueError, OSError, SyntaxError):
+            return ""
+        for node in getattr(tree, "body", []):
+            if isinstance(node, ast.ClassDef | ast.FunctionDef) and node.name == attr.split(".")[0]:
+                return _first_line(ast.get_docstring(node) or "")
+        return ""
+
     def __iter__(self) -> Iterator[str]:
         return iter(self.names())
+
+
+def _first_line(doc: str) -> str:
+    """A docstring's first line as plain text (reST double backquotes dropped)."""
+    return doc.strip().splitlines()[0].replace("``", "") if doc.strip() else ""
 
 
 SUITES: Registry = Registry(
@@ -162,3 +189,7 @@ def load_plugins(modules: list[str] | None = None) -> None:
             importlib.import_module(name.strip())
         except ImportError as exc:
             raise UsageError(f"cannot import plugin module {name!r}: {exc}") from exc
+        except MemarenaError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a broken plugin is the user's input, not memarena's bug
+            raise UsageError(f"plugin module {name!r} raised while being imported: {type(exc).__name__}: {exc}") from exc

@@ -160,7 +160,8 @@ class SuiteSpec:
 
     ``adapter`` is a lazy ``"module:object"`` string so listing suites imports no simulator;
     ``requires`` names the Python modules the adapter needs (checked by ``memarena doctor``) and
-    ``install_hint`` says how to get them. ``default_actor`` is used when ``--actor`` is not given.
+    ``install_hint`` says how to get them. ``default_actor`` is used when ``--actor`` is not given
+    (``None``: the suite has no actor that runs without a model, and ``--actor`` is required).
     ``oracle`` is the ``"module:object"`` of the suite's privileged ceiling actor (``--actor
     oracle``), ``checkpoints`` the name prefix of its shipped reference checkpoints
     (``<checkpoints>-<memory>.pt`` in :mod:`memarena.checkpoints`), ``report`` its place in the report.
@@ -173,7 +174,7 @@ class SuiteSpec:
     requires: tuple[str, ...] = ()
     install_hint: str = ""
     adapter_options: dict[str, Any] = field(default_factory=dict)
-    default_actor: str = "oracle"
+    default_actor: str | None = None
     oracle: str | None = None
     checkpoints: str | None = None
     report: ReportLayout | None = None

@@ -89,7 +89,7 @@ class Compressor(nn.Module):
 
 
 class CompressionMemory(LearnedMemory):
-    """``TokenContext`` of exactly ``n_tokens`` (64) tokens of width ``dim``."""
+    """Token compression: the history compressed into exactly ``n_tokens`` (64) learned tokens of width ``dim``."""
 
     name = "compression"
     reads_privileged = False

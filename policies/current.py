@@ -12,7 +12,7 @@ from memarena.window import TIMESTAMP_MODES
 
 
 class CurrentFrameMemory(MemoryBase):
-    """Stores nothing; ``read`` returns the current history-camera frame as a one-frame video.
+    """Current frame only: a one-frame video, the floor every memory must beat (stores nothing).
 
     The timestamp is 0 (``timestamps="window"``) or the episode time ``step / f_c`` (``"absolute"``).
     """

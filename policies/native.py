@@ -19,7 +19,7 @@ from memarena.window import TIMESTAMP_MODES, retention_span, timestamps, window_
 
 
 class NativeMemory(MemoryBase):
-    """``VideoContext`` of Eq. 1.
+    """Native video (paper, Eq. 1): the last ``T_w`` seconds at ``f_v``, timestamped, current frame last.
 
     Options: ``timestamps="window"`` (window-relative, deployed default) or ``"absolute"``
     (episode-absolute, the SWA variant); ``resolution`` for the token estimate (``"production"``,

@@ -87,7 +87,7 @@ def tbptt_segments(cell: RecurrentCell, decisions: Sequence[Decision], window: i
 
 
 class RecurrentMemory(LearnedMemory):
-    """``StateContext`` of a ``(n_state, dim)`` = (16, 64) float32 state."""
+    """Recurrent state: a ``(n_state, dim)`` = (16, 64) state updated from the new frames at every decision."""
 
     name = "recurrent"
     reads_privileged = False

@@ -76,6 +76,11 @@ class DoublingBuffer:
 
 
 class RetrievalMemory(MemoryBase):
+    """Retrieval: ``k`` (8) frames picked uniformly over the episode so far, unordered, no timestamps.
+
+    ``mode="similarity"`` picks the ``k`` frames most like the current one instead (in temporal order).
+    """
+
     name = "retrieval"
     reads_privileged = False
     context_kind = "frameset"

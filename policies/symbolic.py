@@ -239,7 +239,9 @@ class ColourBlobWriter:
 
 
 class SymbolicMemory(MemoryBase):
-    """A schema store written by a :class:`SymbolicWriter` (default: :class:`ColourBlobWriter`).
+    """Symbolic store: objects, attributes and timed events written from perception (a colour-blob writer).
+
+    The writer is a :class:`SymbolicWriter` (default: :class:`ColourBlobWriter`).
 
     Options: ``writer`` (an instance or ``"module:object"`` path of a writer class),
     ``max_events`` (1024), ``move_threshold`` (position change that counts as a ``moved`` event;
@@ -341,7 +343,7 @@ class SymbolicMemory(MemoryBase):
 
 
 class GroundTruthSymbolicMemory(SymbolicMemory):
-    """``symbolic-gt``: the same store written from ``frame.privileged`` (a ceiling row)."""
+    """Symbolic store written from ground-truth state (``privileged``): a ceiling, not a perception result."""
 
     name = "symbolic-gt"
     reads_privileged = True

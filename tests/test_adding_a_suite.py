@@ -37,4 +37,4 @@ def test_the_documented_suite_runs_and_appears_in_the_report(tmp_path):
     board = (tmp_path / "reports" / "leaderboard.md").read_text()
     assert "coin" in board
     summary = (tmp_path / "reports" / "summary.md").read_text()
-    assert "| coin | native | oracle | none | flip |" in summary
+    assert "| coin | native | oracle |  | none | flip |" in summary

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 
 from memarena.cards import libero, libero_plus, mikasa, rmbench, robomemarena, robomme
+from memarena.episode import EpisodeKey
 from memarena.report import layouts
 from memarena.report import tables as rt
 from memarena.report.paired import newcombe_paired_interval, paired_differences
@@ -159,7 +160,7 @@ MIKASA_SUCCESSES = {"ShellGameTouch-VLA-v0": 7, "InterceptMedium-VLA-v0": 5, "Re
 
 def _row(run_id, suite, task, category, i, policy, actor, success, on_protocol=True, status="ok", **kw) -> EpisodeRow:
     return EpisodeRow(run_id=run_id, suite=suite, task=task, category=category, episode_index=i, seed=1000 + i,
-                      episode_id=f"{task}-{i:03d}", policy=policy, actor=actor, success=success, status=status,
+                      episode_id=EpisodeKey(suite, task, i, 1000 + i).id, policy=policy, actor=actor, success=success, status=status,
                       on_protocol=on_protocol, protocol_hash=f"ph-{suite}-{on_protocol}", git_sha="abc1234def5678",
                       checkpoint_sha256="", **kw)
 
@@ -251,7 +252,7 @@ def _paired_rows(table: list[tuple[str, str, int, bool, bool]]) -> pd.DataFrame:
     rows = []
     for task, cat, i, sa, sb in table:
         for policy, s in (("native", sa), ("retrieval", sb)):
-            rows.append({"suite": "mikasa", "policy": policy, "actor": "tiny", "intervention": "none",
+            rows.append({"suite": "mikasa", "policy": policy, "actor": "tiny", "model": "", "intervention": "none",
                          "checkpoint_sha256": "", "task": task, "category": cat, "episode_index": i, "seed": i,
                          "success": s, "status": "ok"})
     return pd.DataFrame(rows)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from memarena.cards import mikasa
+from memarena.episode import EpisodeKey
 from memarena.report.render import render_report
 from memarena.run.results import EpisodeRow, write_row
 
@@ -55,7 +56,7 @@ def report(tmp_path_factory) -> Path:
         for i in range(5):
             write_row(root / "runs" / "r1", EpisodeRow(
                 run_id="r1", suite="mikasa", task=task.name, category=task.category, episode_index=i, seed=i,
-                episode_id=f"{task.name}-{i}", policy="native", actor="tiny", success=i < 3, git_sha="feedbeef"))
+                episode_id=EpisodeKey("mikasa", task.name, i, i).id, policy="native", actor="tiny", success=i < 3, git_sha="feedbeef"))
     result = render_report([root / "runs"], root / "reports")
     assert result.problems == []
     return root / "reports"

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 import toy
 
+from memarena.episode import EpisodeKey
 from memarena.errors import ConfigMismatch, UnknownName, UsageError
 from memarena.run import results
 from memarena.run.plan import make_plan
@@ -170,7 +171,9 @@ def test_loader_refuses_to_mix_protocol_hashes_in_one_column(tmp_path):
     path = sorted(results.episodes_dir(summary.run_dir).glob("*.parquet"))[0]
     df = results.read_row_file(path)
     row = results.EpisodeRow(**{k: v for k, v in df.iloc[0].to_dict().items()})
-    results.write_row(summary.run_dir, dataclasses.replace(row, episode_id="other", protocol_hash="0" * 16))
+    other = EpisodeKey(row.suite, row.task, 99, row.seed + 99)  # another episode of the column, another protocol
+    results.write_row(summary.run_dir, dataclasses.replace(row, episode_index=other.episode_index, seed=other.seed,
+                                                           episode_id=other.id, protocol_hash="0" * 16))
     with pytest.raises(ConfigMismatch, match="protocol_hash"):
         results.load_runs([tmp_path])
 

@@ -25,7 +25,7 @@ import pytest
 pytest.importorskip("websockets")
 from websockets.exceptions import ConnectionClosed  # noqa: E402
 
-from memarena.errors import RemoteError  # noqa: E402
+from memarena.errors import ConfigMismatch, RemoteError, UsageError  # noqa: E402
 from memarena.memory import VideoContext  # noqa: E402
 from memarena.remote import wire
 from memarena.run import results  # noqa: E402
@@ -213,14 +213,21 @@ def test_mismatched_server_fails_early_with_a_clear_error(served):
         RemoteActor(SUITE, url=f"ws://127.0.0.1:{_free_port()}", connect_timeout_s=2)
 
 
-def test_actor_crash_on_the_server_is_the_episodes_failure_reason_with_its_traceback(served, tmp_path):
+def test_actor_crash_on_the_server_is_the_episodes_failure_reason_without_the_servers_traceback(served, tmp_path):
     server = served("--actor", "crashy", "--suite", "toy")
     rows = _run(tmp_path, "remote", "crashy", actor_options={"url": server.url})
     assert rows["success"].tolist() == [True, False, True, True]
     reason = rows.loc[1, "failure_reason"]
     assert reason.startswith("RemoteError") and "ZeroDivisionError: the model fell over" in reason
-    assert "server traceback" in reason
+    assert "server traceback" not in reason and "Traceback" not in reason
+    assert any("Traceback" in line for line in server.log)  # it stays in the server's own log
     assert server.alive()
+
+
+def test_a_server_started_to_share_tracebacks_sends_them(served, tmp_path):
+    server = served("--actor", "crashy", "--suite", "toy", env={"MEMARENA_SERVE_TRACEBACKS": "1"})
+    rows = _run(tmp_path, "remote", "crashy", actor_options={"url": server.url})
+    assert "server traceback" in rows.loc[1, "failure_reason"]
 
 
 def test_timeout_becomes_failure_reason_and_the_next_episode_reconnects(served, tmp_path):
@@ -307,6 +314,45 @@ def test_hostile_messages_get_an_error_or_a_closed_connection_and_the_server_kee
     assert rows["success"].all() and server.alive()
 
 
+def test_allocation_bombs_foreign_action_dims_bad_images_and_crowds_are_refused(served, tmp_path):
+    from memarena.episode import Frame
+
+    server = served("--actor", "toy-oracle", "--suite", "toy", env={"MEMARENA_SERVE_MAX_CONNECTIONS": "2"})
+    start = {"type": "episode_start", "v": 1, "key": {"suite": "toy", "task": "cue", "episode_index": 0, "seed": 1000},
+             "instruction": "x", "action_spec": {"dim": 1, "control_mode": "toy_choice", "low": 0.0, "high": 3.0}}
+    bomb = msgpack.packb({"type": "ping", "v": 1, "x": [[{} for _ in range(1000)] for _ in range(200)]})
+    huge_dim = msgpack.packb({**start, "action_spec": {**start["action_spec"], "dim": 100_000_000}})
+    ws = _raw(server.url)
+    assert _reply_or_closed(ws, bomb) in {"error", "closed"}
+    ws.close()
+    ws = _raw(server.url)
+    ws.send(huge_dim)
+    reply = wire.unpack(ws.recv(timeout=10))
+    assert reply["type"] == "error" and "must be a whole number in [1, 256]" in reply["message"]
+    ws.close()
+    ctx = VideoContext(frames=np.zeros((1, 4, 4, 3), np.uint8), steps=np.zeros(1, np.int64), timestamps_s=np.zeros(1))
+    for image in (np.zeros((4, 4), np.uint8), np.zeros((4, 4, 3), np.float64), np.zeros((4, 4, 4), np.uint8)):
+        ws = _raw(server.url)
+        ws.send(wire.pack(start))
+        assert wire.unpack(ws.recv(timeout=10))["type"] == "ready"
+        obs = {"type": "observation", "v": 1, "seq": 1, "context": ctx, "frame": Frame(0, 0.0, image)}
+        ws.send(wire.pack(obs))
+        reply = wire.unpack(ws.recv(timeout=10))
+        assert reply["type"] == "error" and "uint8 (H, W, 3)" in reply["message"]
+        ws.close()
+    first, second = _raw(server.url), _raw(server.url)  # the cap is 2: a third is turned away
+    from memarena.policies.actors.remote import ws_connect
+
+    third = ws_connect(server.url, max_size=None)
+    busy = wire.unpack(third.recv(timeout=10))
+    assert busy["type"] == "error" and "server busy" in busy["message"]
+    for w in (first, second, third):
+        w.close()
+    time.sleep(0.5)
+    rows = _run(tmp_path, "remote", "after-hostile", actor_options={"url": server.url})
+    assert rows["success"].all() and server.alive()
+
+
 def test_killing_the_server_mid_run_gives_failed_rows_and_the_run_finishes(served, tmp_path):
     server = served("--actor", "hesitant", "--suite", "toy")
     env = {**os.environ, "TOY_SLEEP": "0.3"}
@@ -381,7 +427,8 @@ class FakeOpenPIServer:
         self.thread.start()
 
     def handler(self, ws) -> None:
-        from test_wire import ref_packb, ref_unpackb
+        from openpi_client.msgpack_numpy import packb as ref_packb
+        from openpi_client.msgpack_numpy import unpackb as ref_unpackb
 
         ws.send(ref_packb({"name": "fake-pi0", "action_horizon": self.horizon}))
         while True:
@@ -408,7 +455,7 @@ class FakeOpenPIServer:
 
 
 @pytest.fixture
-def openpi_server():
+def openpi_server(plugin_dir):
     servers = []
 
     def start(**kw):
@@ -452,6 +499,36 @@ def test_openpi_server_errors_and_width_mismatches_are_failure_reasons(openpi_se
     assert not rows["success"].any() and rows["failure_reason"].str.contains("trim_actions").all()
     rows = _run(tmp_path, "openpi", "pi-trim", actor_options={"url": wide.url, "trim_actions": True})
     assert rows["success"].all()
+
+
+def test_the_runs_memory_reaches_the_openpi_model_and_a_map_without_it_is_refused(openpi_server, tmp_path):
+    srv = openpi_server()
+    rows = _run(tmp_path, "openpi", "pi-native", policy="native", actor_options={"url": srv.url})
+    assert rows["success"].all() and (rows["policy"] == "native").all()
+    last = srv.seen[-1]
+    assert last["observation/history"].ndim == 4 and last["observation/history"].shape[1:] == (4, 4, 3)
+    assert last["observation/history_timestamps"].shape == (len(last["observation/history"]),)
+    cfg = RunConfig(suite="toy", policy="native", actor="openpi", tasks=("cue",), output=tmp_path, plugins=("toy",),
+                    actor_options={"url": srv.url, "obs_map": {"observation/image": "history_image"}})
+    with pytest.raises(UsageError, match="sends nothing of the 'native' memory's video context"):
+        run(cfg)
+    assert not any(tmp_path.glob("*openpi*/manifest.json")) or all(
+        "pi-native" in str(p) for p in tmp_path.glob("*/manifest.json"))
+
+
+def test_the_model_is_named_in_rows_run_directories_and_hashes(openpi_server, tmp_path):
+    srv = openpi_server()
+    rows = _run(tmp_path, "openpi", "named", actor_options={"url": srv.url})
+    assert set(rows["model"]) == {"fake-pi0"}  # from the server's metadata
+    a = run(RunConfig(suite="toy", policy="toy-last", actor="openpi", tasks=("cue",), output=tmp_path / "auto",
+                      plugins=("toy",), actor_options={"url": srv.url}))
+    b = run(RunConfig(suite="toy", policy="toy-last", actor="openpi", tasks=("cue",), output=tmp_path / "auto",
+                      plugins=("toy",), actor_options={"url": srv.url}, model="pi0-libero-ft"))
+    assert "fake-pi0" in a.run_dir.name and "pi0-libero-ft" in b.run_dir.name and a.run_dir != b.run_dir
+    with pytest.raises(ConfigMismatch, match="for model 'fake-pi0', not 'other-model'"):
+        run(RunConfig(suite="toy", policy="toy-last", actor="openpi", tasks=("cue",), output=tmp_path, run_name="named",
+                      plugins=("toy", "servetest_plugin"), actor_options={"url": srv.url}, model="other-model",
+                      resume=True))
 
 
 def test_openpi_and_memarena_clients_name_the_other_protocol(openpi_server, served):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 import pickle
 
@@ -146,48 +145,32 @@ def test_unsafe_messages_are_refused_and_pickle_is_never_loaded(tmp_path):
     assert not marker.exists()
 
 
-# -- openpi: byte-compatible with openpi_client.msgpack_numpy (its semantics, restated here) --------
+# -- openpi: the actor's codec is openpi_client.msgpack_numpy itself, decoding bounded and checked ---
 
-def _ref_pack_array(obj):
-    if isinstance(obj, (np.ndarray, np.generic)) and obj.dtype.kind in ("V", "O", "c"):
-        raise ValueError(f"Unsupported dtype: {obj.dtype}")
-    if isinstance(obj, np.ndarray):
-        return {b"__ndarray__": True, b"data": obj.tobytes(), b"dtype": obj.dtype.str, b"shape": obj.shape}
-    if isinstance(obj, np.generic):
-        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
-    return obj
+openpi_client = pytest.importorskip("openpi_client", reason="the openpi extra (pip install 'memarena[openpi]')")
+from memarena.policies.actors import openpi as openpi_actor  # noqa: E402
+from openpi_client import msgpack_numpy  # noqa: E402
 
 
-def _ref_unpack_array(obj):
-    if b"__ndarray__" in obj:
-        return np.ndarray(buffer=obj[b"data"], dtype=np.dtype(obj[b"dtype"]), shape=obj[b"shape"])
-    if b"__npgeneric__" in obj:
-        return np.dtype(obj[b"dtype"]).type(obj[b"data"])
-    return obj
-
-
-ref_packb = functools.partial(msgpack.packb, default=_ref_pack_array)
-ref_unpackb = functools.partial(msgpack.unpackb, object_hook=_ref_unpack_array)
-
-
-def test_openpi_codec_is_byte_compatible_with_openpi_client():
+def test_openpi_messages_are_openpi_clients_own_bytes():
     obs = {"observation/image": np.arange(48, dtype=np.uint8).reshape(4, 4, 3),
            "observation/state": np.linspace(0, 1, 8, dtype=np.float32), "prompt": "pick up the cup",
            "scalar": np.float32(0.5), "nested": {"a": [np.int64(2), 3]}}
-    assert wire.openpi_pack(obs) == ref_packb(obs)
-    back = wire.openpi_unpack(ref_packb(obs))
+    assert openpi_actor.encode(obs) == msgpack_numpy.packb(obs)
+    back = openpi_actor.decode(msgpack_numpy.packb(obs))
     assert _same(back["observation/image"], obs["observation/image"]) and back["prompt"] == obs["prompt"]
     assert type(back["scalar"]) is np.float32 and back["nested"]["a"][1] == 3
     reply = {"actions": np.ones((10, 7), np.float32), "server_timing": {"infer_ms": 1.5}}
-    assert _same(ref_unpackb(wire.openpi_pack(reply))["actions"], reply["actions"])
+    assert _same(msgpack_numpy.unpackb(openpi_actor.encode(reply))["actions"], reply["actions"])
 
 
 def test_openpi_codec_refuses_unsafe_payloads():
     with pytest.raises(wire.WireError):
-        wire.openpi_pack({"x": np.zeros(1, np.complex128)})
+        openpi_actor.encode({"x": np.zeros(1, np.complex128)})
     for bad in [msgpack.packb({b"__ndarray__": True, b"data": b"\0" * 8, b"dtype": "|O", b"shape": (1,)}),
                 msgpack.packb({b"__ndarray__": True, b"data": b"\0" * 3, b"dtype": "<f4", b"shape": (1,)}),
                 msgpack.packb({"x": msgpack.ExtType(3, b"x")}), msgpack.packb([msgpack.Timestamp(1, 0)]),
+                msgpack.packb([[{} for _ in range(1000)] for _ in range(200)]),
                 pickle.dumps({"a": 1})]:
         with pytest.raises(wire.WireError):
-            wire.openpi_unpack(bad)
+            openpi_actor.decode(bad)

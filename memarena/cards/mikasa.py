@@ -212,4 +212,4 @@ REPORT = ReportLayout(
 SUITE = SuiteSpec(card=CARD, memory=MEMORY, adapter=ADAPTER, requires=REQUIRES, install_hint=INSTALL_HINT,
                   default_actor="reference", oracle=ORACLE, checkpoints="mikasa", report=REPORT)
 VLA_SUITE = SuiteSpec(card=VLA_CARD, memory=MEMORY, adapter=ADAPTER, requires=REQUIRES, install_hint=INSTALL_HINT,
-                      oracle=ORACLE, checkpoints="mikasa")
+                      default_actor="oracle", oracle=ORACLE, checkpoints="mikasa")

@@ -15,11 +15,15 @@ from memarena.errors import UnknownName
 from memarena.registry import ACTORS, MEMORY, SUITES, load_plugins
 from memarena.run.validate import validate_all
 
+TASKS_SHOWN = 200
+
 
 @app.command("ls")
 def ls(
     what: str = typer.Argument("suites", help="suites | tasks | memory | actors"),
     suite: Optional[str] = typer.Option(None, "--suite", "-s", help="With `tasks`: the suite to list."),
+    show_all: bool = typer.Option(False, "--all", help=f"With `tasks`: every task (default: the first {TASKS_SHOWN} "
+                                                         "of each suite)."),
     plugin: list[str] = PluginOpt,
 ) -> None:
     """List registered suites (with task counts), a suite's tasks, memory interfaces or actors."""
@@ -28,11 +32,19 @@ def ls(
     if what == "tasks":
         names = [suite] if suite else SUITES.names()
         table = Table("suite", "task", "category", "episodes", "max steps")
+        table.columns[1].overflow = "fold"  # a task name is what --tasks needs: never cut it
+        hidden = []
         for name in names:
             card = SUITES.get(name).card
-            for t in card.tasks[:200] if not suite else card.tasks:
+            shown = card.tasks if show_all else card.tasks[:TASKS_SHOWN]
+            for t in shown:
                 table.add_row(name, t.name, t.category, str(t.episodes), str(t.max_steps))
+            if len(shown) < len(card.tasks):
+                hidden.append(f"{name}: {len(shown)} of {len(card.tasks)}")
         out.print(table)
+        total = sum(len(SUITES.get(n).card.tasks) for n in names)
+        out.print(f"{total} tasks" + (f"; shown {', '.join(hidden)} (pass --all for every task)" if hidden else ""),
+                  highlight=False)
     elif what == "suites":
         table = Table("suite", "tasks", "episodes", "categories", "metric", "title")
         for column in table.columns[:5]:
@@ -49,9 +61,10 @@ def ls(
         out.print(table)
     elif what in kinds:
         reg = kinds[what]
-        table = Table("name", "object", "from")
+        table = Table("name", "what it is", "from")
+        table.columns[0].no_wrap = True
         for name in reg.names():
-            table.add_row(name, reg.path(name), reg.origin(name))
+            table.add_row(name, reg.summary(name) or reg.path(name), reg.origin(name))
         out.print(table)
     else:
         raise UnknownName("listing", what, ["suites", "tasks", "memory", "actors"])

@@ -13,10 +13,13 @@ from typing import Any, Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
 
 from memarena.cli.app import app, console, out
 from memarena.cli.options import load_yaml, parse_mapping, parse_pairs
 from memarena.errors import UsageError
+from memarena.report.summary import summarize
+from memarena.run import results
 from memarena.run.config import PANEL_OPTIONS, PANEL_WHAT, Flag, RunConfig, flags
 from memarena.run.runner import ResultsWriteError, RunSummary, prepare
 from memarena.run.runner import run as run_suite
@@ -58,6 +61,26 @@ def _value(flag: Flag, given: Any) -> Any:
     return given
 
 
+# What a --config value of each kind may be (YAML gives ints, floats, strings, lists, mappings).
+_YAML_TYPES: dict[str, tuple[tuple[type, ...], str]] = {
+    "str": ((str,), "a string"), "int": ((int,), "a whole number"), "float": ((int, float), "a number"),
+    "path": ((str,), "a path"), "csv": ((str, list), "a list of names or a comma-separated string"),
+    "mapping": ((dict,), "a mapping"), "bool": ((bool,), "true or false"), "pairs": ((dict,), "a mapping"),
+    "list": ((list,), "a list of module names"),
+}
+
+
+def _check_yaml_types(values: dict[str, Any], config_file: Optional[Path]) -> None:
+    kinds = {f.name: flag.kind for f, flag in flags()} | {"url": "str", "ray_actor_options": "mapping"}
+    for key, value in values.items():
+        types, what = _YAML_TYPES[kinds[key]]
+        ok = isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
+        if isinstance(value, list):
+            ok = ok and all(isinstance(v, str) for v in value)
+        if value is not None and not ok:
+            raise UsageError(f"{config_file}: {key!r} must be {what}, got {value!r}")
+
+
 def build_run_config(flags_given: dict[str, Any], config_file: Optional[Path]) -> RunConfig:
     """YAML values first, then every flag the user actually gave (flags override the file)."""
     fields = {f.name for f in dataclasses.fields(RunConfig)}
@@ -65,6 +88,9 @@ def build_run_config(flags_given: dict[str, Any], config_file: Optional[Path]) -
     unknown = set(merged) - fields - {"url"}
     if unknown:
         raise UsageError(f"unknown keys in {config_file}: {sorted(unknown)}; known: {sorted(fields)}")
+    _check_yaml_types(merged, config_file)
+    if "plugins" in merged:
+        merged["plugins"] = tuple(merged["plugins"])
     merged.update({k: v for k, v in flags_given.items() if v is not None})
     if "url" in merged:
         merged.setdefault("actor_options", {})["url"] = merged.pop("url")
@@ -120,7 +146,26 @@ run.__annotations__ = {p.name: p.annotation for p in _params} | {"return": None}
 app.command()(run)
 
 
+def _print_results(run_dir: Path) -> None:
+    """The run's rows by task (this run and any rows it resumed): success, Wilson 95 %, n, errors, time."""
+    rows = results.load_runs([run_dir]).rows
+    if rows.empty:
+        return
+    table = Table("task", "success %", "95 % CI", "n", "crashed", "infra errors", "wall time", title="results by task",
+                  title_justify="left")
+    table.columns[0].no_wrap = True  # a task name is what --tasks needs: never split it
+    table.columns[0].min_width = int(rows["task"].str.len().max())
+    wall = rows.groupby("task")["wall_time_s"].sum()
+    for r in summarize(rows, "task").to_dict("records"):
+        ok = r["n"] > 0
+        table.add_row(r["task"], f"{100 * r['success_rate']:.1f}" if ok else "–",
+                      f"[{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]" if ok else "–", str(int(r["n"])),
+                      str(int(r["errors"])), str(int(r["infra_errors"])), f"{wall.get(r['task'], 0.0):.0f} s")
+    out.print(table)
+
+
 def _print_summary(s: RunSummary) -> None:
+    _print_results(s.run_dir)
     rate = f"{100 * s.successes / s.counted:.1f}% ({s.successes}/{s.counted})" if s.counted else "–"
     out.print(f"rows: {s.run_dir}/episodes  planned {s.planned}, ran {s.ran}, already done {s.already_done}")
     out.print(f"success {rate}; crashed {s.errors}; infrastructure errors {s.infra_errors} (excluded from rates)")
@@ -134,7 +179,8 @@ def merge(
 ) -> None:
     """Merge shards (or copies) of one run into OUTPUT, one row per EpisodeKey.
 
-    Exits 1 while episodes are missing and prints the exact commands that complete them.
+    Exits 1 while episodes are missing (and prints the exact commands that complete them) or when
+    two copies of an episode disagree (a conflict).
     """
     result = merge_runs(list(runs), output)
     for problem in result.problems:
@@ -146,5 +192,5 @@ def merge(
     else:
         for line in summary_lines(result):
             out.print(line, markup=False, highlight=False, soft_wrap=True)
-    if not result.complete:
+    if not result.complete or result.conflicts:
         raise typer.Exit(1)

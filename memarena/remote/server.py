@@ -9,8 +9,14 @@ and the client relays raw frames (``--policy relay`` on the client side).
 Safety: binds 127.0.0.1 unless told otherwise; messages over ``max_message_bytes`` (64 MiB by
 default, ``MEMARENA_MAX_MESSAGE_BYTES`` overrides it) close the connection; malformed, text,
 extension-typed or pickle-bearing messages get an ``error`` reply and a closed connection; a crash
-inside the actor gets an ``error`` reply with its traceback and the connection stays usable for the
-next episode. One bad client never stops the server.
+inside the actor gets an ``error`` reply (its type and message; the traceback only with
+``MEMARENA_SERVE_TRACEBACKS=1``, it stays in the server's log otherwise) and the connection stays
+usable for the next episode. Decoding is bounded (:data:`memarena.remote.wire.MAX_CONTAINERS`), an
+``episode_start`` must declare an action width of at most :data:`MAX_ACTION_DIM`, observation images must be ``uint8``
+``(H, W, 3)`` of at most :data:`MAX_IMAGE_PIXELS` pixels from the suite's cameras, a server-side
+memory may hold at most ``MEMARENA_SERVE_MEMORY_BYTES`` per connection, and at most
+``MEMARENA_SERVE_MAX_CONNECTIONS`` connections are served at once. One bad client never stops the
+server. ``docs/guarantees.md`` lists what is validated where.
 """
 
 from __future__ import annotations
@@ -38,21 +44,48 @@ from memarena.remote import wire
 from memarena.suites import MemoryConfig, SuiteSpec, memory_config_hash
 
 MAX_MESSAGE_ENV = "MEMARENA_MAX_MESSAGE_BYTES"
+MAX_CONNECTIONS_ENV, DEFAULT_MAX_CONNECTIONS = "MEMARENA_SERVE_MAX_CONNECTIONS", 16
+MEMORY_BUDGET_ENV, DEFAULT_MEMORY_BUDGET = "MEMARENA_SERVE_MEMORY_BYTES", 1 << 30
+TRACEBACKS_ENV = "MEMARENA_SERVE_TRACEBACKS"
+MAX_IMAGE_PIXELS = 4096 * 4096
+MAX_ACTION_DIM = 256  # widest action an adapter declares is a few dozen
+CLOSE_TRY_AGAIN_LATER = 1013
 CLOSE_POLICY_VIOLATION = 1008
 CLOSE_INTERNAL_ERROR = 1011
 
 
-def max_message_bytes_default() -> int:
-    value = os.environ.get(MAX_MESSAGE_ENV)
+def _env_int(name: str, default: int, least: int) -> int:
+    value = os.environ.get(name)
     if not value:
-        return wire.DEFAULT_MAX_MESSAGE_BYTES
+        return default
     try:
         n = int(value)
     except ValueError as exc:
-        raise UsageError(f"{MAX_MESSAGE_ENV} must be a number of bytes, got {value!r}") from exc
-    if n < 1024:
-        raise UsageError(f"{MAX_MESSAGE_ENV} must be at least 1024 bytes, got {n}")
+        raise UsageError(f"{name} must be a whole number, got {value!r}") from exc
+    if n < least:
+        raise UsageError(f"{name} must be at least {least}, got {n}")
     return n
+
+
+def max_message_bytes_default() -> int:
+    return _env_int(MAX_MESSAGE_ENV, wire.DEFAULT_MAX_MESSAGE_BYTES, 1024)
+
+
+def check_frame(frame: Frame, spec: SuiteSpec, what: str = "observation.frame") -> None:
+    """A frame a client sent, against the suite's declared cameras and the image format."""
+    images = {spec.memory.history_camera: frame.history_image, **dict(frame.current_images)}
+    unknown = set(frame.current_images) - set(spec.memory.current_cameras)
+    if unknown:
+        raise ProtocolViolation(f"{what}: cameras {sorted(unknown)} are not current cameras of suite {spec.name!r} "
+                                f"({list(spec.memory.current_cameras)})")
+    for name, image in images.items():
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            shape = getattr(image, "shape", None)
+            raise ProtocolViolation(f"{what}: camera {name!r} must be a uint8 (H, W, 3) image, got "
+                                    f"{getattr(image, 'dtype', type(image).__name__)} {shape}")
+        if image.shape[0] * image.shape[1] > MAX_IMAGE_PIXELS:
+            raise ProtocolViolation(f"{what}: camera {name!r} is {image.shape[0]}x{image.shape[1]}, over "
+                                    f"{MAX_IMAGE_PIXELS} pixels")
 
 
 class ProtocolViolation(Exception):
@@ -106,6 +139,9 @@ class _Session:
             raise ProtocolViolation(f"malformed episode_start: {type(exc).__name__}: {exc}") from exc
         if not isinstance(instruction, str):
             raise ProtocolViolation("episode_start.instruction must be a string")
+        if not isinstance(spec.dim, int) or isinstance(spec.dim, bool) or not 1 <= spec.dim <= MAX_ACTION_DIM:
+            raise ProtocolViolation(f"episode_start.action_spec.dim must be a whole number in [1, {MAX_ACTION_DIM}] "
+                                    f"(the adapter's action width), got {spec.dim!r}")
         config = self.server.spec.memory
         if msg.get("memory_config") is not None:
             try:
@@ -127,13 +163,20 @@ class _Session:
             raise ProtocolViolation(f"observation.frame must be a frame, got {type(frame).__name__}")
         if not isinstance(ctx, MemoryContext):
             raise ProtocolViolation(f"observation.context must be a memory context, got {type(ctx).__name__}")
+        check_frame(frame, self.server.spec)
         if self.memory is not None:
             if not isinstance(ctx, FramesContext):
                 raise ProtocolViolation(f"this server keeps its own memory ({self.server.policy!r}) and needs context "
                                         f"'frames' (client --policy relay), got {type(ctx).kind!r}")
             mem_view = _viewer(self.memory)
             for f in ctx.frames:
+                if not isinstance(f, Frame):
+                    raise ProtocolViolation(f"observation.context.frames must hold frames, got {type(f).__name__}")
+                check_frame(f, self.server.spec, "observation.context.frames")
                 self.memory.write(mem_view(f))
+            if self.memory.nbytes() > self.server.memory_budget:
+                raise ProtocolViolation(f"the server-side memory of this connection holds {self.memory.nbytes()} bytes, "
+                                        f"over its budget of {self.server.memory_budget} ({MEMORY_BUDGET_ENV})")
             ctx = self.memory.read(mem_view(frame))
         if not self.server.reads_privileged and frame.privileged:
             frame = frame.public()
@@ -142,7 +185,10 @@ class _Session:
             actions = self.actor.act(ctx, frame)
         infer_ms = (time.perf_counter() - t) * 1e3
         self.decisions += 1
-        return {"type": "action", "v": wire.PROTOCOL_VERSION, "seq": seq, "actions": np.asarray(actions, np.float32),
+        actions = np.asarray(actions, np.float32)
+        if actions.nbytes > self.server.max_message_bytes:  # refuse before building the reply
+            raise RuntimeError(f"the actor returned {actions.nbytes} bytes of actions, over the message limit")
+        return {"type": "action", "v": wire.PROTOCOL_VERSION, "seq": seq, "actions": actions,
                 "server_timing": {"infer_ms": infer_ms}}
 
     def episode_end(self, msg: dict[str, Any]) -> dict[str, Any]:
@@ -174,11 +220,16 @@ class PolicyServer:
 
     def __init__(self, actor: str, suite: str | SuiteSpec, policy: str | None = None,
                  actor_options: Mapping[str, Any] | None = None, memory_options: Mapping[str, Any] | None = None,
-                 max_message_bytes: int | None = None, serial: bool = False):
+                 max_message_bytes: int | None = None, serial: bool = False, model: str | None = None):
         self.spec = suite if isinstance(suite, SuiteSpec) else SUITES.get(suite)
         self.actor_name, self.policy = actor, policy
         self.actor_options, self.memory_options = dict(actor_options or {}), dict(memory_options or {})
         self.max_message_bytes = int(max_message_bytes or max_message_bytes_default())
+        self.max_connections = _env_int(MAX_CONNECTIONS_ENV, DEFAULT_MAX_CONNECTIONS, 1)
+        self.memory_budget = _env_int(MEMORY_BUDGET_ENV, DEFAULT_MEMORY_BUDGET, 1)
+        self.send_tracebacks = os.environ.get(TRACEBACKS_ENV, "") not in ("", "0")
+        self.active = 0
+        self._active_lock = threading.Lock()
         self._factory = ACTORS.get(actor)
         self._memory_cls = MEMORY.get(policy) if policy else None
         self._pool: list[Any] = []
@@ -189,7 +240,7 @@ class PolicyServer:
         memory = self._new_memory()
         self.reads_privileged = bool(getattr(first, "reads_privileged", False))
         self.memory_reads_privileged = bool(getattr(memory, "reads_privileged", False))
-        self.model = str(getattr(first, "model_name", "") or getattr(first, "name", actor))
+        self.model = model or str(getattr(first, "model_name", "") or getattr(first, "name", actor))
         self.checkpoint_sha256 = str(getattr(first, "checkpoint_sha256", ""))
         self.context_kind = "frames" if memory is not None else getattr(first, "context_kind", None)
         self._pool.append(first)
@@ -254,14 +305,39 @@ class PolicyServer:
 
     def handler(self, ws: Any) -> None:
         """One connection: hello, then request/reply until the client leaves or breaks the protocol."""
+        self.connections += 1
+        with self._active_lock:
+            busy = self.active >= self.max_connections
+            self.active += not busy
+        if busy:
+            _log(f"refused {_peer(ws)}: {self.max_connections} connections already ({MAX_CONNECTIONS_ENV})")
+            try:
+                ws.send(wire.pack(error_message(f"server busy: it serves at most {self.max_connections} connections "
+                                                "at once; try again later", fatal=True)))
+                ws.close(CLOSE_TRY_AGAIN_LATER, "server busy")
+            except Exception:  # noqa: BLE001
+                pass
+            return
+        try:
+            self._serve(ws)
+        finally:
+            with self._active_lock:
+                self.active -= 1
+
+    def _traceback(self) -> str:
+        """The current exception's traceback for the client, only where the server allows it."""
+        tb = traceback.format_exc()
+        _log(tb.rstrip())
+        return tb if self.send_tracebacks else ""
+
+    def _serve(self, ws: Any) -> None:
         from websockets.exceptions import ConnectionClosed
 
-        self.connections += 1
         try:
             session = _Session(self)
         except Exception as exc:  # noqa: BLE001 - building an actor failed: tell this client, keep serving
             try:
-                ws.send(wire.pack(error_message(f"cannot build actor {self.actor_name!r}: {exc}", traceback.format_exc(), True)))
+                ws.send(wire.pack(error_message(f"cannot build actor {self.actor_name!r}: {exc}", self._traceback(), True)))
                 ws.close(CLOSE_INTERNAL_ERROR, "cannot build actor")
             except Exception:  # noqa: BLE001
                 pass
@@ -286,8 +362,8 @@ class PolicyServer:
                 except ConnectionClosed:
                     return
                 except Exception as exc:  # noqa: BLE001 - the model failed; the client records it, we go on
-                    tb = traceback.format_exc()
                     _log(f"actor error for {_peer(ws)}: {type(exc).__name__}: {exc}")
+                    tb = self._traceback()
                     self._send(ws, error_message(f"{type(exc).__name__}: {exc}", tb, fatal=False,
                                                  seq=seq if isinstance(seq, int) else None))
                     continue
@@ -344,11 +420,11 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 
 def serve_forever(actor: str, suite: str, host: str = "127.0.0.1", port: int = 8765, policy: str | None = None,
                   actor_options: Mapping[str, Any] | None = None, memory_options: Mapping[str, Any] | None = None,
-                  max_message_bytes: int | None = None, serial: bool | None = None) -> None:
+                  max_message_bytes: int | None = None, serial: bool | None = None, model: str | None = None) -> None:
     """``memarena serve``: blocks until interrupted. Prints one ``listening on ws://...`` line once bound."""
     if serial is None:
         serial = os.environ.get("MEMARENA_SERVE_SERIAL", "") not in ("", "0")
-    server = PolicyServer(actor, suite, policy, actor_options, memory_options, max_message_bytes, serial)
+    server = PolicyServer(actor, suite, policy, actor_options, memory_options, max_message_bytes, serial, model)
     try:
         ws_server = server.make_server(host, port)
     except OSError as exc:
@@ -356,7 +432,7 @@ def serve_forever(actor: str, suite: str, host: str = "127.0.0.1", port: int = 8
     bound = ws_server.socket.getsockname()
     if host not in ("127.0.0.1", "localhost", "::1"):
         _log(f"warning: listening on {host}, reachable from other machines; the protocol has no authentication")
-    _log(f"listening on ws://{bound[0]}:{bound[1]} serving actor {actor!r} for suite {server.spec.name!r}"
+    _log(f"listening on ws://{bound[0]}:{bound[1]} serving actor {actor!r} (model {server.model!r}) for suite {server.spec.name!r}"
          f"{f' with memory {policy!r}' if policy else ''} (protocol {wire.PROTOCOL}/{wire.PROTOCOL_VERSION}, "
          f"max message {server.max_message_bytes} bytes)")
     if threading.current_thread() is threading.main_thread():

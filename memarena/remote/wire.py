@@ -1,16 +1,13 @@
 """Wire encoding for remote policies: msgpack with numpy arrays encoded explicitly, never pickle.
 
-Two codecs live here:
+The **memarena** codec (:func:`pack` / :func:`unpack`) is used by ``memarena serve`` and the
+``remote`` actor (see ``docs/protocol.md``). Arrays travel as
+``{"__nd__": True, "dtype": "<f4", "shape": [...], "data": <bytes>}``; tuples, memory contexts and
+frames have their own tagged maps so the receiver rebuilds the same Python types. The ``openpi``
+actor speaks openpi's format through ``openpi_client.msgpack_numpy`` itself, with the refusals and
+the decoding budget (:class:`Budget`) defined here.
 
-- the **memarena** codec (:func:`pack` / :func:`unpack`), used by ``memarena serve`` and the
-  ``remote`` actor (see ``docs/protocol.md``). Arrays travel as
-  ``{"__nd__": True, "dtype": "<f4", "shape": [...], "data": <bytes>}``; tuples, memory contexts and
-  frames have their own tagged maps so the receiver rebuilds the same Python types.
-- the **openpi** codec (:func:`openpi_pack` / :func:`openpi_unpack`), byte-compatible with
-  ``openpi_client.msgpack_numpy``: ``{b"__ndarray__": True, b"data", b"dtype", b"shape"}`` and
-  ``{b"__npgeneric__": True, b"data", b"dtype"}``.
-
-Both refuse object, void (structured) and complex dtypes, refuse every msgpack extension type
+Decoding refuses object, void (structured) and complex dtypes, refuses every msgpack extension type
 (including the timestamp type), accept only ``str``/``bytes`` map keys (``strict_map_key``) and check
 that an array's byte length matches its dtype and shape before touching the buffer. Nothing here
 imports a module named by the sender: a context is rebuilt only into a
@@ -208,7 +205,7 @@ def decode_context(tree: dict[str, Any], _depth: int = 0) -> MemoryContext:
         raise WireError(f"cannot rebuild {cls.__qualname__}: {exc}") from exc
 
 
-def _reject_ext(code: int, data: bytes) -> Any:
+def reject_ext(code: int, data: bytes) -> Any:
     raise WireError(f"msgpack extension type {code} is not allowed")
 
 
@@ -217,8 +214,44 @@ def packb(tree: Any) -> bytes:
     return msgpack.packb(tree, use_bin_type=True, strict_types=False)
 
 
+#: What one decoded message may hold, however small its bytes: maps and arrays, and their entries in
+#: all. A few bytes per empty map would otherwise cost ~100 bytes of Python objects each.
+MAX_CONTAINERS = 100_000
+MAX_ELEMENTS = 1_000_000
+
+
+class Budget:
+    """Counts the maps and arrays msgpack builds and stops the decoding past the limits."""
+
+    def __init__(self) -> None:
+        self.containers = self.elements = 0
+
+    def _count(self, n: int) -> None:
+        self.containers += 1
+        self.elements += n
+        if self.containers > MAX_CONTAINERS or self.elements > MAX_ELEMENTS:
+            raise WireError(f"message holds more than {MAX_CONTAINERS:,} maps and arrays or {MAX_ELEMENTS:,} "
+                            "entries; send arrays as numpy arrays (one binary each)")
+
+    def map(self, pairs: list) -> dict:
+        self._count(len(pairs))
+        return dict(pairs)
+
+    def list(self, items: list) -> list:
+        self._count(len(items))
+        return items
+
+    def hook(self, convert):
+        """An ``object_hook`` that counts each map, then converts it (e.g. a numpy array's map)."""
+        def counted(obj: dict):
+            self._count(len(obj))
+            return convert(obj)
+        return counted
+
+
 def unpackb(data: Any, max_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES) -> Any:
-    """Safe msgpack decoding: bytes only, size-limited, str/bytes keys only, no extension types."""
+    """Safe msgpack decoding: bytes only, size-limited, str/bytes keys only, no extension types, and
+    at most :data:`MAX_CONTAINERS` maps and arrays holding :data:`MAX_ELEMENTS` entries in all."""
     if isinstance(data, str):
         raise WireError("text frames are not part of the protocol; send msgpack as binary frames")
     if not isinstance(data, (bytes, bytearray, memoryview)):
@@ -226,8 +259,10 @@ def unpackb(data: Any, max_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES) -> Any
     if max_bytes is not None and len(data) > max_bytes:
         raise WireError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
     try:
-        return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=_reject_ext,
-                               timestamp=0)
+        budget = Budget()
+        return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True, ext_hook=reject_ext,
+                               timestamp=0, object_pairs_hook=budget.map, list_hook=budget.list,
+                               max_array_len=MAX_ELEMENTS, max_map_len=MAX_ELEMENTS)
     except WireError:
         raise
     except Exception as exc:  # noqa: BLE001 - every msgpack failure is one kind of refusal
@@ -248,53 +283,7 @@ def unpack(data: Any, max_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES) -> Any:
         raise WireError("message nested too deeply") from exc
 
 
-# ---- openpi codec (openpi_client.msgpack_numpy) -----------------------------------------------
-
-def _openpi_default(obj: Any) -> Any:
-    if isinstance(obj, (np.ndarray, np.generic)):
-        check_dtype(obj.dtype)
-        if isinstance(obj, np.ndarray):
-            return {b"__ndarray__": True, b"data": _array_bytes(obj), b"dtype": obj.dtype.str, b"shape": obj.shape}
-        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
-    raise WireError(f"cannot encode a value of type {type(obj).__qualname__} for openpi")
-
-
-def _openpi_hook(obj: dict) -> Any:
-    if b"__ndarray__" in obj:
-        shape = obj.get(b"shape")
-        return _array_from(obj.get(b"data"), obj.get(b"dtype"), list(shape) if isinstance(shape, (list, tuple)) else shape)
-    if b"__npgeneric__" in obj:
-        dt = check_dtype(obj.get(b"dtype"))
-        value = obj.get(b"data")
-        if not isinstance(value, (bool, int, float)):
-            raise WireError("malformed numpy scalar")
-        return dt.type(value)
-    return obj
-
-
-def openpi_pack(obj: Any) -> bytes:
-    """Bytes as ``openpi_client.msgpack_numpy.packb`` writes them."""
-    return msgpack.packb(obj, default=_openpi_default, use_bin_type=True)
-
-
-def openpi_unpack(data: Any, max_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES) -> Any:
-    """Decodes what ``openpi_client.msgpack_numpy.unpackb`` decodes, with the same refusals as :func:`unpack`."""
-    if isinstance(data, str):
-        raise WireError("text frame")
-    if max_bytes is not None and len(data) > max_bytes:
-        raise WireError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
-    try:
-        tree = msgpack.unpackb(data, raw=False, strict_map_key=True, object_hook=_openpi_hook, ext_hook=_reject_ext,
-                               timestamp=0)
-    except WireError:
-        raise
-    except Exception as exc:  # noqa: BLE001
-        raise WireError(f"not a valid msgpack message: {type(exc).__name__}: {exc}") from exc
-    _reject_timestamps(tree)
-    return tree
-
-
-def _reject_timestamps(tree: Any, depth: int = 0) -> None:
+def reject_timestamps(tree: Any, depth: int = 0) -> None:
     """msgpack decodes extension -1 (timestamp) without calling ``ext_hook``; refuse it here."""
     if isinstance(tree, msgpack.Timestamp):
         raise WireError("msgpack extension type -1 (timestamp) is not allowed")
@@ -302,7 +291,7 @@ def _reject_timestamps(tree: Any, depth: int = 0) -> None:
         raise WireError(f"message nested deeper than {_MAX_DEPTH} levels")
     if isinstance(tree, dict):
         for v in tree.values():
-            _reject_timestamps(v, depth + 1)
+            reject_timestamps(v, depth + 1)
     elif isinstance(tree, list):
         for v in tree:
-            _reject_timestamps(v, depth + 1)
+            reject_timestamps(v, depth + 1)

@@ -90,8 +90,10 @@ def newcombe_paired_interval(both: int, only_a: int, only_b: int, neither: int,
 
 
 def column_label(values: dict) -> str:
-    """``policy+actor``, with the intervention and a short checkpoint when they are set."""
+    """``policy+actor``, with the model, the intervention and a short checkpoint when they are set."""
     label = f"{values['policy']}+{values['actor']}"
+    if values.get("model") not in (None, ""):
+        label += f" ({values['model']})"
     if values.get("intervention") not in (None, "", "none"):
         label += f" [{values['intervention']}]"
     if values.get("checkpoint_sha256"):

@@ -10,7 +10,7 @@ import pandas as pd
 from memarena.report.stats import wilson_interval
 from memarena.run.results import STATUS_ERROR, STATUS_INFRA
 
-GROUP = ["suite", "policy", "actor", "intervention"]
+GROUP = ["suite", "policy", "actor", "model", "intervention"]
 
 
 def _rate(group: pd.DataFrame) -> pd.Series:

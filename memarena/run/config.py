@@ -48,6 +48,8 @@ class RunConfig:
     suite: str = _opt(None, "--suite", "-s", help="Suite name (see `memarena ls suites`).")
     policy: str = _opt("native", "--policy", "-p", "--memory", help="Memory interface (see `memarena ls memory`).")
     actor: str | None = _opt(None, "--actor", "-a", help="Actor turning contexts into actions (default: the suite's).")
+    model: str | None = _opt(None, "--model", help="Name of the model evaluated (default: the name a served model "
+                             "reports); in every row, the run directory name and the configuration hash.")
     tasks: tuple[str, ...] | None = _opt(None, "--tasks", help="Comma-separated task names (default: all).", kind="csv",
                                          panel=PANEL_SELECT)
     episodes: int | None = _opt(None, "--episodes", help="Episodes per task (default: the protocol's).", kind="int",
@@ -97,6 +99,8 @@ class RunConfig:
         checkpoint hash is in every row), so ``url`` stays out and a moved server can ``--resume``."""
         ident = {k: v for k, v in dataclasses.asdict(self).items() if k not in self._UNHASHED}
         ident["actor_options"] = {k: v for k, v in self.actor_options.items() if k != "url"}
+        if self.model is None:  # runs that name no model keep the hash they always had
+            del ident["model"]
         return ident
 
 

@@ -45,6 +45,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import re
+import zipfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -190,7 +191,11 @@ class Intervention:
         return any(e.kind == "current-only" for e in self.edits)
 
     def check(self, memory: Any) -> None:
-        """Raises :class:`UsageError` when this intervention means nothing for ``memory``."""
+        """Raises :class:`UsageError` when this intervention means nothing for ``memory``, or when a
+        donor file it names cannot be read as a donor (checked at planning, before any episode)."""
+        for e in self.frame_edits:
+            if isinstance(e, Replace) and e.donor:
+                self._donor(e.donor)
         name = getattr(memory, "name", type(memory).__name__)
         if self.frame_edits and getattr(memory, "reads_privileged", False):
             raise UsageError(f"intervention {str(self)!r}: mask/replace edit history images, but memory {name!r} "
@@ -205,9 +210,6 @@ class Intervention:
         if not self.edits:
             return memory
         self.check(memory)
-        for e in self.frame_edits:
-            if isinstance(e, Replace) and e.donor:
-                self._donor(e.donor)
         return IntervenedMemory(memory, self, key)
 
     def _donor(self, path: str) -> tuple[np.ndarray, np.ndarray | None, float | None]:
@@ -217,10 +219,15 @@ class Intervention:
                     frames = np.asarray(data["frames"])
                     times = np.asarray(data["t"], np.float64) if "t" in data.files else None
                     hz = float(data["control_hz"]) if "control_hz" in data.files else None
-            except (OSError, KeyError, ValueError) as exc:
-                raise UsageError(f"donor {path!r}: expected an .npz with 'frames' (N, H, W, 3) uint8 ({exc})") from exc
-            if frames.ndim != 4 or frames.shape[-1] < 3 or len(frames) == 0:
+            except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+                raise UsageError(f"donor {path!r}: expected an .npz with 'frames' (N, H, W, 3) uint8 "
+                                 f"({type(exc).__name__}: {exc})") from exc
+            if frames.ndim != 4 or frames.shape[-1] < 3 or len(frames) == 0 or 0 in frames.shape:
                 raise UsageError(f"donor {path!r}: 'frames' must be (N, H, W, 3), got {frames.shape}")
+            if frames.dtype != np.uint8:
+                raise UsageError(f"donor {path!r}: 'frames' must be uint8 images, got {frames.dtype}")
+            if times is not None and not np.all(np.isfinite(times)):
+                raise UsageError(f"donor {path!r}: 't' must be finite seconds")
             if times is not None and times.shape != (len(frames),):
                 raise UsageError(f"donor {path!r}: 't' must have shape ({len(frames)},), got {times.shape}")
             self._donors[path] = (frames[..., :3].astype(np.uint8), times, hz)

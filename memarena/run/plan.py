@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 from memarena.episode import EpisodeKey
 from memarena.errors import UsageError
 from memarena.suites import ProtocolCard
+
+#: Planned episodes one run may hold (each needs a row file and a manifest entry).
+MAX_PLANNED_EPISODES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -29,8 +33,13 @@ def make_plan(card: ProtocolCard, tasks: tuple[str, ...] | None = None, episodes
     if limit is not None and limit < 1:
         raise UsageError(f"--limit must be at least 1, got {limit}")
     specs = [card.task(t) for t in tasks] if tasks else list(card.tasks)
-    keys = [card.key(spec, i) for spec in specs for i in range(episodes or spec.episodes)]
+    planned = sum(episodes or spec.episodes for spec in specs)
+    size = planned if limit is None else min(planned, limit)
+    if size > MAX_PLANNED_EPISODES:
+        raise UsageError(f"the plan holds {size:,} episodes, more than the {MAX_PLANNED_EPISODES:,} one run may plan; "
+                         "select fewer with --tasks, --episodes or --limit")
+    # keys are made lazily, so a huge --episodes with a small --limit costs only the limit
+    keys = itertools.islice((card.key(spec, i) for spec in specs for i in range(episodes or spec.episodes)), size)
     full = not tasks and (episodes is None or all(episodes == s.episodes for s in specs))
-    if limit is not None:
-        keys = keys[:limit]
-    return Plan(tuple(keys), on_protocol=full and len(keys) == card.total_episodes)
+    keys = tuple(keys)
+    return Plan(keys, on_protocol=full and len(keys) == card.total_episodes)

@@ -16,7 +16,7 @@ from typing import Any
 from memarena import provenance
 from memarena.doctor import preflight
 from memarena.episode import EpisodeKey
-from memarena.errors import ConfigMismatch, NotInstalled, UsageError
+from memarena.errors import ConfigMismatch, NotInstalled, RemoteError, UsageError
 from memarena.registry import ACTORS, MEMORY, SUITES, load_plugins
 from memarena.run import interventions, results, video
 from memarena.run.config import RunConfig
@@ -59,6 +59,12 @@ class Prepared:
         return self.config.shard_id, self.config.num_shards
 
 
+def no_default_actor(spec: SuiteSpec) -> str:
+    return (f"suite {spec.name!r} has no default actor (no oracle or reference reader ships for it); pass --actor: "
+            "remote or openpi with --url (a served model), or zero / random (floors, not a model); "
+            "see `memarena ls actors`")
+
+
 def resolve_suite(name_or_spec: str | SuiteSpec) -> SuiteSpec:
     return name_or_spec if isinstance(name_or_spec, SuiteSpec) else SUITES.get(name_or_spec)
 
@@ -67,13 +73,19 @@ def _slug(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "-" for c in text)[:40]
 
 
+def _check_run_name(name: str | None) -> None:
+    if name is not None and (not name or name in (".", "..") or any(c in name for c in "/\\\0")):
+        raise UsageError(f"--run-name must be a directory name (no '/', not '..'), got {name!r}")
+
+
 def base_run_name(config: RunConfig, spec: SuiteSpec, config_hash: str) -> str:
     return config.run_name or "-".join(
-        [_slug(spec.name), _slug(config.policy), _slug(config.actor)]
+        [_slug(spec.name), _slug(config.policy), _slug(config.actor)] + ([_slug(config.model)] if config.model else [])
         + ([_slug(config.intervention)] if config.intervention != "none" else []) + [config_hash[:8]])
 
 
 def _check_execution_options(config: RunConfig) -> None:
+    _check_run_name(config.run_name)
     if config.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {config.workers}")
     if config.backend not in ("local", "ray"):
@@ -103,6 +115,8 @@ def prepare(config: RunConfig, spec: SuiteSpec | None = None) -> Prepared:
     load_plugins(list(config.plugins))
     spec = spec or resolve_suite(config.suite)
     if config.actor is None:
+        if spec.default_actor is None:
+            raise UsageError(no_default_actor(spec))
         config = dataclasses.replace(config, actor=spec.default_actor)
     MEMORY.get(config.policy), ACTORS.get(config.actor)  # fail on unknown names before any work
     defaults = getattr(ACTORS.get(config.actor), "option_defaults", None)
@@ -118,19 +132,28 @@ def prepare(config: RunConfig, spec: SuiteSpec | None = None) -> Prepared:
     plan = make_plan(spec.card, config.tasks, config.episodes, config.limit)
     if not (config.backend == "ray" and config.ray_runtime_env):  # a runtime_env brings its own packages
         preflight(spec, spec.adapter_options | config.adapter_options)  # before any row or manifest is written
+    actor_check = getattr(ACTORS.get(config.actor), "preflight", None)
+    if callable(actor_check):  # e.g. a served model must answer before a run directory exists
+        try:
+            reported = actor_check(spec, **config.actor_options)
+        except RemoteError as exc:
+            raise UsageError(f"actor {config.actor!r}: {exc}; nothing was written") from exc
+        if config.model is None and reported:
+            config = dataclasses.replace(config, model=str(reported))
     identity = config.identity() | {"protocol_hash": protocol_hash(spec.card), "memory_config_hash": memory_config_hash(spec.memory)}
     config_hash = stable_hash(identity)
     base = base_run_name(config, spec, config_hash)
     name = base + shard_suffix(config.shard_id, config.num_shards)
-    run_dir = Path(config.output) / name
+    run_dir = results.contained(Path(config.output), name, "run directory name")
     keys = plan.keys[config.shard_id::config.num_shards]
     shard = {"id": config.shard_id, "count": config.num_shards, "keys": [k.id for k in keys]}
     manifest = results.read_manifest(run_dir)
     if manifest is not None and manifest.get("config_hash") != config_hash:
+        was = (manifest.get("config") or {}).get("model")
+        model = f" for model {was!r}, not {config.model!r}" if was != config.model else ""
         raise ConfigMismatch(
-            f"{run_dir} was written by another configuration (hash {manifest.get('config_hash')}, now {config_hash}); "
-            "choose another --output or --run-name"
-        )
+            f"{run_dir} was written by another configuration{model} (hash {manifest.get('config_hash')}, now "
+            f"{config_hash}); choose another --output or --run-name")
     if manifest is not None and manifest.get("shard", {"id": 0, "count": 1}) | {"keys": shard["keys"]} != shard:
         raise ConfigMismatch(f"{run_dir} holds shard {manifest.get('shard', {}).get('id')} of "
                              f"{manifest.get('shard', {}).get('count')}, not shard {config.shard_id} of {config.num_shards}")
@@ -173,7 +196,10 @@ def done_keys(run_dir: Path, retry_errors: bool) -> set[str]:
         try:
             row = results.read_row_file(path)
         except results.CorruptResult as exc:
-            path.rename(path.with_suffix(".parquet.corrupt"))
+            try:
+                path.rename(path.with_suffix(".parquet.corrupt"))
+            except OSError as err:
+                raise ResultsWriteError(run_dir, f"{exc}; it cannot be moved aside ({err})") from err
             print(f"warning: {exc}; moved aside, its episode runs again")
             continue
         if retry_errors and row["status"].iloc[0] != results.STATUS_OK:

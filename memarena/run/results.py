@@ -16,6 +16,7 @@ import functools
 import json
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from memarena.errors import ConfigMismatch, CorruptResult, MemarenaError
+from memarena.episode import EpisodeKey
+from memarena.errors import ConfigMismatch, CorruptResult, MemarenaError, UnsafePath, UsageError
 
 SCHEMA_VERSION = 1
 
@@ -48,6 +50,7 @@ class EpisodeRow:
     # policy and memory
     policy: str
     actor: str
+    model: str = ""  # the evaluated model's name (--model, or what a served model reports)
     memory_interface: str = ""
     checkpoint_sha256: str = ""
     intervention: str = "none"
@@ -133,12 +136,31 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     _fsync_dir(path.parent)
 
 
+def contained(base: Path, relative: str | Path, what: str = "path") -> Path:
+    """``base / relative``, refused unless it stays inside ``base`` (symbolic links resolved).
+
+    Every path memarena writes or copies that comes from input (a run name, an episode id, a row's
+    ``video_path``) goes through here: an absolute path, a ``..`` component or a link out of
+    ``base`` raises :class:`~memarena.errors.UnsafePath`.
+    """
+    rel = Path(relative)
+    if not str(relative) or rel.is_absolute() or any(part == ".." for part in rel.parts):
+        raise UnsafePath(f"{what} {str(relative)!r} must be a relative path inside {base} (no '..', not absolute)")
+    root = Path(base).resolve()
+    target = (root / rel).resolve()
+    if target != root and root not in target.parents:
+        raise UnsafePath(f"{what} {str(relative)!r} leaves {base} (it resolves to {target})")
+    return Path(base) / rel
+
+
 def episodes_dir(run_dir: Path) -> Path:
     return Path(run_dir) / "episodes"
 
 
 def row_path(run_dir: Path, episode_id: str) -> Path:
-    return episodes_dir(run_dir) / f"{episode_id}.parquet"
+    if "/" in episode_id or "\\" in episode_id or episode_id in ("", ".", ".."):
+        raise UnsafePath(f"episode id {episode_id!r} is not a file name")
+    return contained(episodes_dir(run_dir), f"{episode_id}.parquet", "row file")
 
 
 def write_row(run_dir: Path, row: EpisodeRow) -> Path:
@@ -165,16 +187,42 @@ def read_manifest(run_dir: Path) -> dict[str, Any] | None:
         raise CorruptResult(f"{path}: manifest is not valid JSON ({exc})") from exc
 
 
+REQUIRED_COLUMNS = ("suite", "task", "episode_index", "seed", "episode_id", "success", "status")
+STATUSES = (STATUS_OK, STATUS_ERROR, STATUS_INFRA)
+
+
+def validate_row(table: pa.Table, path: Path) -> pd.DataFrame:
+    """The one check every reader of row files uses: the schema's types, one row, a known status, and
+    keys that agree with each other and with the file name (``<episode_id>.parquet``).
+
+    A row of an older schema may lack columns (they get their defaults); a column it has must have
+    the schema's type, so a ``success`` written as the string ``"False"`` is refused, not counted.
+    """
+    wrong = [f"{f.name} is {table.schema.field(f.name).type}, expected {f.type}" for f in ROW_SCHEMA
+             if f.name in table.schema.names and not table.schema.field(f.name).type.equals(f.type)]
+    missing = [c for c in REQUIRED_COLUMNS if c not in table.schema.names]
+    if wrong or missing or table.num_rows != 1:
+        raise CorruptResult(f"{path}: not a memarena row ({'; '.join(wrong + [f'missing {c}' for c in missing])}"
+                            f"{'; ' if (wrong or missing) else ''}{table.num_rows} row(s))")
+    df = table.to_pandas()
+    r = df.iloc[0]
+    if r["status"] not in STATUSES:
+        raise CorruptResult(f"{path}: status {r['status']!r} is not one of {', '.join(STATUSES)}")
+    key_id = EpisodeKey(str(r["suite"]), str(r["task"]), int(r["episode_index"]), int(r["seed"])).id
+    if r["episode_id"] != key_id or Path(path).stem != key_id:
+        raise CorruptResult(f"{path}: the row's keys (episode {key_id}, episode_id {r['episode_id']!r}) do not match "
+                            f"its file name {Path(path).name!r}")
+    return df
+
+
 def read_row_file(path: Path) -> pd.DataFrame:
-    """Reads one row file; raises :class:`CorruptResult` naming the file if it cannot be read."""
+    """Reads one row file; raises :class:`CorruptResult` naming the file if it cannot be read or
+    breaks the row schema (:func:`validate_row`)."""
     try:
-        df = pq.read_table(path).to_pandas()
+        table = pq.read_table(path)
     except Exception as exc:  # pyarrow raises several types for truncated or foreign files
         raise CorruptResult(f"{path}: cannot read parquet row ({type(exc).__name__}: {exc})") from exc
-    missing = {"suite", "task", "episode_index", "seed", "success", "status"} - set(df.columns)
-    if missing or len(df) != 1:
-        raise CorruptResult(f"{path}: not a memarena row (missing {sorted(missing)}, {len(df)} rows)")
-    return df
+    return validate_row(table, path)
 
 
 @dataclass
@@ -210,7 +258,7 @@ def read_run(run_dir: Path) -> tuple[pd.DataFrame, list[str]]:
 
 
 # The columns that identify a report column: one policy configuration on one suite.
-COLUMN_KEYS = ("suite", "policy", "actor", "intervention", "checkpoint_sha256")
+COLUMN_KEYS = ("suite", "policy", "actor", "model", "intervention", "checkpoint_sha256")
 
 
 def load_runs(paths: list[Path]) -> LoadedRuns:
@@ -232,6 +280,22 @@ def load_runs(paths: list[Path]) -> LoadedRuns:
     check_consistent(rows)
     rows = rows.drop_duplicates(subset=[*COLUMN_KEYS, "task", "episode_index", "seed"], keep="first").reset_index(drop=True)
     return LoadedRuns(rows=rows, problems=problems, run_dirs=run_dirs)
+
+
+def load_rows(*paths: str | Path) -> pd.DataFrame:
+    """Run directories (or folders holding them) as one DataFrame, one row per episode: the public loader.
+
+    Reads each row file with ``pyarrow.parquet.read_table(path)``, not through a Python file handle:
+    ``pd.read_parquet(open(...))`` can abort the interpreter at exit with pyarrow 19 (apache/arrow#50482).
+    Files that break the row schema are left out with a warning naming them; an unknown path raises.
+    """
+    missing = [str(p) for p in paths if not Path(p).exists()]
+    if missing:
+        raise UsageError(f"no such run directory: {', '.join(missing)}")
+    loaded = load_runs([Path(p) for p in paths])
+    for problem in loaded.problems:
+        warnings.warn(problem, stacklevel=2)
+    return loaded.rows
 
 
 def check_consistent(rows: pd.DataFrame) -> None:

@@ -25,7 +25,7 @@ import yaml
 
 from memarena import provenance
 from memarena.episode import EpisodeKey
-from memarena.errors import ConfigMismatch, CorruptResult, UsageError
+from memarena.errors import ConfigMismatch, CorruptResult, UnsafePath, UsageError
 from memarena.run import results
 
 _STATUS_RANK = {results.STATUS_OK: 0, results.STATUS_ERROR: 1, results.STATUS_INFRA: 2}
@@ -122,7 +122,11 @@ def shard_run_dir(manifest: dict[str, Any], shard_id: int, num_shards: int) -> P
 def merge_runs(paths: list[Path], output: Path) -> MergeResult:
     """Merges run directories (or folders holding them) of one configuration into ``output``."""
     output = Path(output)
-    run_dirs = [d for d in results.find_run_dirs(list(paths)) if d.resolve() != output.resolve()]
+    found = results.find_run_dirs(list(paths))
+    for d in [Path(p) for p in paths] + found:  # never overwrite a run being merged
+        if d.resolve() == output.resolve() and not _is_merge(d):
+            raise UsageError(f"--output {output} is one of the runs being merged; write the merge to a new directory")
+    run_dirs = [d for d in found if d.resolve() != output.resolve()]  # an earlier merge into output is redone
     if not run_dirs:
         raise UsageError(f"no run directory (with manifest.json or episodes/) under {', '.join(map(str, paths))}")
     manifests: dict[Path, dict[str, Any]] = {}
@@ -192,9 +196,14 @@ def merge_runs(paths: list[Path], output: Path) -> MergeResult:
         results.atomic_write_bytes(results.row_path(output, key), path.read_bytes())
         vpath = str(row.get("video_path") or "")
         if vpath:
-            src = path.parent.parent / vpath
-            if src.exists():
-                results.atomic_write_bytes(output / vpath, src.read_bytes())
+            try:  # video_path comes from the row file: it must stay inside the shard and the output
+                src = results.contained(path.parent.parent, vpath, f"video_path of {path}")
+                dst = results.contained(output, vpath, f"video_path of {path}")
+            except UnsafePath as exc:
+                problems.append(f"{exc}; video not copied")
+                continue
+            if src.is_file():
+                results.atomic_write_bytes(dst, src.read_bytes())
             else:
                 problems.append(f"{src}: video named by {path.name} is missing")
     result.merged = len(best)
@@ -213,6 +222,15 @@ def merge_runs(paths: list[Path], output: Path) -> MergeResult:
     if to_complete:
         result.commands.append(shlex.join(["memarena", "merge", *dirs, "--output", str(output)]))
     return result
+
+
+def _is_merge(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds an earlier merge (its manifest names what it was merged from)."""
+    try:
+        manifest = results.read_manifest(run_dir)
+    except CorruptResult:
+        return False
+    return manifest is not None and "merged_from" in manifest
 
 
 def _neg_time(stamp: str) -> tuple:

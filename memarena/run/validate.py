@@ -7,6 +7,7 @@ from typing import Any
 
 from memarena.errors import MemarenaError
 from memarena.registry import ACTORS, MEMORY, SUITES
+from memarena.run.prepare import no_default_actor
 from memarena.suites import SuiteSpec
 
 
@@ -28,6 +29,8 @@ def card_problems(spec: SuiteSpec) -> list[str]:
         problems.append(f"{card.name}: execute_steps {mem.execute_steps} must lie in [1, H={mem.horizon}]")
     if abs(mem.control_hz - card.control_hz) > 1e-9:
         problems.append(f"{card.name}: memory f_c {mem.control_hz} Hz differs from the card's {card.control_hz} Hz")
+    if spec.default_actor == "oracle" and not spec.oracle:
+        problems.append(f"{card.name}: default actor 'oracle' but the suite declares no oracle")
     if ":" not in spec.adapter:
         problems.append(f"{card.name}: adapter must be 'module:object', got {spec.adapter!r}")
     return problems
@@ -47,4 +50,6 @@ def validate_all(config: dict[str, Any]) -> list[str]:
                 registry.get(config[key])
             except (MemarenaError, ImportError, AttributeError) as exc:
                 problems.append(f"{key}: {exc}")
+    if config.get("suite") in SUITES and not config.get("actor") and SUITES.get(config["suite"]).default_actor is None:
+        problems.append(f"actor: {no_default_actor(SUITES.get(config['suite']))}")
     return problems

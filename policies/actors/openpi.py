@@ -2,25 +2,35 @@
 
 Wire format, as ``openpi_client.websocket_client_policy`` speaks it: on connect the server sends one
 msgpack message with its metadata; then each ``infer`` is one binary msgpack message (an observation
-dict) answered by one message ``{"actions": (H, d_a) array, "server_timing": {...}, ...}``, arrays
-encoded by ``openpi_client.msgpack_numpy`` (``{b"__ndarray__": True, b"data", b"dtype", b"shape"}``). A
-*text* reply carries a server-side traceback (the server then closes the connection).
+dict) answered by one message ``{"actions": (H, d_a) array, "server_timing": {...}, ...}``. Messages
+are encoded and decoded by openpi's own ``openpi_client.msgpack_numpy`` (the ``openpi`` extra:
+``pip install 'memarena[openpi]'``), decoding bounded and checked as :mod:`memarena.remote.wire`
+decodes; images are resized by ``openpi_client.image_tools.resize_with_pad``. A *text* reply carries
+a server-side traceback (the server then closes the connection). The connection, its timeouts and
+reconnects are memarena's (openpi's client waits forever).
 
-``memarena run --suite libero --policy current --actor openpi --url ws://HOST:8000``
+``memarena run --suite libero --policy native --actor openpi --url ws://HOST:8000``
 
 Options (``--actor-option KEY=VALUE``):
 
 - ``obs_map``: openpi key -> memarena source. Sources: ``history_image``, ``current.<camera>``,
   ``proprio``, ``instruction``, ``step``, ``t``, ``context.<field>`` (a field of the memory context,
-  e.g. ``context.frames`` for a native video). Default::
+  e.g. ``context.frames`` for a native video). Default: the keys of openpi's LIBERO example
+  (``docs/remote_inference.md``)::
 
       {"observation/image": "history_image", "observation/wrist_image": "current.<first C_cur camera>",
        "observation/state": "proprio", "prompt": "instruction"}
 
-  (the keys of openpi's LIBERO example, ``docs/remote_inference.md``).
+  plus, whenever the run's memory is not ``current``, the memory's context (:data:`HISTORY_KEYS`):
+  ``observation/history`` (native video frames ``(T, H, W, 3)`` or the retrieval frame set) with
+  ``observation/history_timestamps`` (seconds, native), ``observation/memory_tokens`` (compression),
+  ``observation/memory_state`` (recurrent), ``observation/memory_objects`` and
+  ``observation/memory_events`` (symbolic). A run whose own ``obs_map`` sends no ``context.<field>``
+  of a memory that is not ``current`` is refused at planning: it would be labelled with a memory the
+  model never saw.
 - ``image_size``: resize every image source with padding to this size (int or [h, w]) on the client,
-  as openpi's examples do with ``image_tools.resize_with_pad`` (bilinear here, no antialiasing);
-  default: send images as recorded (openpi's input transforms resize on the server).
+  as openpi's examples do (``image_tools.resize_with_pad``); default: send images as recorded
+  (openpi's input transforms resize on the server).
 - ``trim_actions``: keep the first ``d_a`` columns when the server returns wider actions (models
   trained with padded action dims); default False (a width mismatch is an error).
 - ``api_key`` (sent as ``Authorization: Api-Key ...``), ``timeout_s`` (60), ``connect_timeout_s``
@@ -38,68 +48,100 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
+import msgpack
 import numpy as np
 from memarena.policies.actors.remote import WebSocketLink, _ws_url, round_trip_stats
 
 from memarena.actor import ActorBase
 from memarena.episode import ActionSpec, EpisodeKey, Frame
-from memarena.errors import RemoteError, UsageError
+from memarena.errors import NotInstalled, RemoteError, UsageError
 from memarena.memory import MemoryContext
+from memarena.registry import MEMORY
 from memarena.remote import wire
 from memarena.suites import SuiteSpec
+
+try:
+    from openpi_client import image_tools, msgpack_numpy
+except ImportError as exc:  # the `openpi` extra
+    raise NotInstalled("the openpi actor speaks openpi's wire format through openpi's own client library: "
+                       f"pip install 'memarena[openpi]' (openpi-client 0.1.2) ({exc})") from exc
 
 SIMPLE_SOURCES = ("history_image", "proprio", "instruction", "step", "t")
 IMAGE_SOURCES = ("history_image",)
 
 
-def default_obs_map(suite: SuiteSpec) -> dict[str, str]:
+#: The keys a memory's context reaches an openpi model under, by context kind.
+HISTORY_KEYS: dict[str, dict[str, str]] = {
+    "video": {"observation/history": "context.frames", "observation/history_timestamps": "context.timestamps_s"},
+    "frameset": {"observation/history": "context.frames"},
+    "tokens": {"observation/memory_tokens": "context.tokens"},
+    "state": {"observation/memory_state": "context.state"},
+    "symbolic": {"observation/memory_objects": "context.objects", "observation/memory_events": "context.events"},
+}
+
+
+def default_obs_map(suite: SuiteSpec, history: str | None = None) -> dict[str, str]:
+    """openpi's LIBERO keys, plus the keys of a ``history`` context kind (:data:`HISTORY_KEYS`)."""
     obs = {"observation/image": "history_image"}
     if suite.memory.current_cameras:
         obs["observation/wrist_image"] = f"current.{suite.memory.current_cameras[0]}"
     obs["observation/state"] = "proprio"
     obs["prompt"] = "instruction"
-    return obs
+    return obs | (HISTORY_KEYS[history] if history else {})
 
 
-def resize_with_pad(image: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Bilinear resize keeping the aspect ratio, zero-padded to (height, width); works on (..., h, w, c)."""
-    h, w = image.shape[-3], image.shape[-2]
-    if (h, w) == (height, width):
-        return image
-    ratio = max(h / height, w / width)
-    rh, rw = max(1, int(h / ratio)), max(1, int(w / ratio))
-    ys = np.clip((np.arange(rh) + 0.5) * h / rh - 0.5, 0, h - 1)
-    xs = np.clip((np.arange(rw) + 0.5) * w / rw - 0.5, 0, w - 1)
-    y0, x0 = np.floor(ys).astype(int), np.floor(xs).astype(int)
-    y1, x1 = np.minimum(y0 + 1, h - 1), np.minimum(x0 + 1, w - 1)
-    wy, wx = (ys - y0)[:, None, None], (xs - x0)[None, :, None]
-    img = image.astype(np.float32)
-    top = img[..., y0, :, :][..., :, x0, :] * (1 - wx) + img[..., y0, :, :][..., :, x1, :] * wx
-    bot = img[..., y1, :, :][..., :, x0, :] * (1 - wx) + img[..., y1, :, :][..., :, x1, :] * wx
-    out_small = top * (1 - wy) + bot * wy
-    if np.issubdtype(image.dtype, np.integer):
-        out_small = np.clip(np.rint(out_small), np.iinfo(image.dtype).min, np.iinfo(image.dtype).max)
-    out = np.zeros(image.shape[:-3] + (height, width, image.shape[-1]), image.dtype)
-    top_pad, left_pad = (height - rh) // 2, (width - rw) // 2
-    out[..., top_pad:top_pad + rh, left_pad:left_pad + rw, :] = out_small.astype(image.dtype)
-    return out
+def _hook(obj: dict) -> Any:
+    """openpi's array decoding, after memarena's dtype allowlist (no object, void or complex arrays)."""
+    if b"__ndarray__" in obj or b"__npgeneric__" in obj:
+        wire.check_dtype(obj.get(b"dtype"))
+    return msgpack_numpy.unpack_array(obj)
+
+
+def encode(obs: Mapping[str, Any]) -> bytes:
+    """One observation as ``openpi_client.msgpack_numpy.packb`` writes it."""
+    try:
+        return msgpack_numpy.packb(obs)
+    except (TypeError, ValueError) as exc:
+        raise wire.WireError(f"cannot encode for openpi: {exc}") from exc
+
+
+def decode(data: Any, max_bytes: int | None = wire.DEFAULT_MAX_MESSAGE_BYTES) -> Any:
+    """What ``openpi_client.msgpack_numpy.unpackb`` decodes, with :func:`memarena.remote.wire.unpackb`'s
+    refusals: bytes only, size-limited, no extension types or timestamps, a bounded count of maps and arrays."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise wire.WireError(f"expected bytes, got {type(data).__name__}")
+    if max_bytes is not None and len(data) > max_bytes:
+        raise wire.WireError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
+    budget = wire.Budget()
+    try:
+        tree = msgpack.unpackb(data, raw=False, strict_map_key=True, object_hook=budget.hook(_hook),
+                               list_hook=budget.list, ext_hook=wire.reject_ext, timestamp=0,
+                               max_array_len=wire.MAX_ELEMENTS, max_map_len=wire.MAX_ELEMENTS)
+    except wire.WireError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - every failure is one kind of refusal
+        raise wire.WireError(f"not a valid msgpack message: {type(exc).__name__}: {exc}") from exc
+    wire.reject_timestamps(tree)
+    return tree
 
 
 class OpenPIActor(ActorBase):
-    """Client of an openpi ``WebsocketPolicyServer``; see the module docstring."""
+    """A model behind an openpi policy server (``--url``), openpi's wire format; see the module docstring."""
 
     name = "openpi"
 
     def __init__(self, suite: SuiteSpec, url: str = "", obs_map: Mapping[str, str] | None = None,
                  image_size: int | list[int] | None = None, trim_actions: bool = False, api_key: str | None = None,
                  timeout_s: float = 60.0, connect_timeout_s: float = 10.0,
-                 max_message_bytes: int = wire.DEFAULT_MAX_MESSAGE_BYTES, **options: Any):
+                 max_message_bytes: int = wire.DEFAULT_MAX_MESSAGE_BYTES, history: str | None = None, **options: Any):
         if options:
             raise UsageError(f"openpi actor: unknown options {sorted(options)}; known: url, obs_map, image_size, "
-                             "trim_actions, api_key, timeout_s, connect_timeout_s, max_message_bytes")
+                             "trim_actions, api_key, timeout_s, connect_timeout_s, max_message_bytes, history")
+        if history is not None and history not in HISTORY_KEYS:
+            raise UsageError(f"openpi actor: history must be one of {sorted(HISTORY_KEYS)}, got {history!r}")
         super().__init__(suite, url=url)
         self.url = _ws_url(url)
-        self.obs_map = dict(obs_map) if obs_map is not None else default_obs_map(suite)
+        self.obs_map = dict(obs_map) if obs_map is not None else default_obs_map(suite, history)
         self._check_obs_map()
         if image_size is None:
             self.image_size = None
@@ -116,6 +158,37 @@ class OpenPIActor(ActorBase):
         self.round_trips_ms: list[float] = []
         self.server_infer_ms: list[float] = []
         self._connect()
+
+    @classmethod
+    def option_defaults(cls, suite: SuiteSpec, policy: str, actor_options: dict) -> dict[str, dict]:
+        """The run's memory reaches the model: the default obs_map gets the keys of its context
+        kind; a given obs_map must send some ``context.<field>`` unless the memory is ``current``."""
+        memory = MEMORY.get(policy)
+        kind = getattr(memory, "context_kind", None)
+        if getattr(memory, "name", policy) == "current" or kind is None:
+            return {}
+        if kind not in HISTORY_KEYS:
+            raise UsageError(f"--actor openpi cannot carry the {policy!r} memory's {kind!r} context to an openpi "
+                             f"model; use a memory with a {'/'.join(HISTORY_KEYS)} context, or --actor remote")
+        given = actor_options.get("obs_map")
+        if given is None:
+            return {"actor_options": {"history": kind}}
+        if not any(str(src).startswith("context.") for src in dict(given).values()):
+            keys = ", ".join(f"{k}={v}" for k, v in HISTORY_KEYS[kind].items())
+            raise UsageError(f"--actor openpi: the obs_map sends nothing of the {policy!r} memory's {kind} context, so "
+                             f"the rows would say {policy!r} for a model that saw only the current frame; add its "
+                             f"fields (e.g. {keys}) or run --policy current")
+        return {}
+
+    @classmethod
+    def preflight(cls, suite: SuiteSpec, **options: Any) -> str:
+        """Called at planning, before any file is written: the server must answer. Returns the model
+        name its metadata gives (``name`` or ``policy``; empty if it names none)."""
+        actor = cls(suite, **options)
+        try:
+            return actor.model
+        finally:
+            actor.close()
 
     def _check_obs_map(self) -> None:
         if not self.obs_map:
@@ -142,7 +215,7 @@ class OpenPIActor(ActorBase):
             self.link.close()
             raise RemoteError(f"openpi policy server at {self.url} sent text instead of metadata: {raw[:500]}")
         try:
-            meta = wire.openpi_unpack(raw, self.link.max_message_bytes)
+            meta = decode(raw, self.link.max_message_bytes)
         except wire.WireError as exc:
             self.link.close()
             raise RemoteError(f"openpi policy server at {self.url}: unreadable metadata: {exc}") from exc
@@ -183,7 +256,7 @@ class OpenPIActor(ActorBase):
                 value = value.detach().cpu().numpy()
         if self.image_size and isinstance(value, np.ndarray) and value.ndim >= 3 and value.shape[-1] == 3 \
                 and (src in IMAGE_SOURCES or src.startswith("current.") or src == "context.frames"):
-            value = resize_with_pad(value, *self.image_size)
+            value = image_tools.resize_with_pad(image_tools.convert_to_uint8(value), *self.image_size)
         return value
 
     def observation(self, context: MemoryContext, frame: Frame) -> dict[str, Any]:
@@ -194,7 +267,7 @@ class OpenPIActor(ActorBase):
         obs = self.observation(context, frame)
         t = time.perf_counter()
         try:
-            data = wire.openpi_pack(obs)
+            data = encode(obs)
         except wire.WireError as exc:
             raise RemoteError(f"cannot encode the openpi observation: {exc}") from exc
         self.link.send(data)
@@ -203,7 +276,7 @@ class OpenPIActor(ActorBase):
             self.link.close()
             raise RemoteError(f"error in the openpi policy server:\n{raw[-4000:]}")
         try:
-            reply = wire.openpi_unpack(raw, self.link.max_message_bytes)
+            reply = decode(raw, self.link.max_message_bytes)
         except wire.WireError as exc:
             self.link.close()
             raise RemoteError(f"malformed reply from the openpi policy server: {exc}") from exc

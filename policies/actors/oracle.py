@@ -19,7 +19,7 @@ def suites_with_oracle() -> list[str]:
 
 
 def make_oracle(suite: SuiteSpec, **options: Any) -> Any:
-    """The oracle actor for ``suite`` (a factory as the actor registry expects)."""
+    """The suite's privileged scripted ceiling (the oracle its SuiteSpec declares; MIKASA-Robo ships one)."""
     if not suite.oracle:
         raise UsageError(f"no oracle actor for suite {suite.name!r}; suites with one: {', '.join(suites_with_oracle())}")
     return load_object(suite.oracle)(suite, **options)

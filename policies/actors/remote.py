@@ -153,7 +153,7 @@ class WebSocketLink:
 
 
 class RemoteActor(ActorBase):
-    """Client of ``memarena serve``; see the module docstring."""
+    """A model behind ``memarena serve`` (``--url``), memarena's protocol; see the module docstring."""
 
     name = "remote"
 
@@ -174,6 +174,16 @@ class RemoteActor(ActorBase):
         self._context_checked = False
         self.hello: dict[str, Any] = {}
         self._connect(first=True)
+
+    @classmethod
+    def preflight(cls, suite: SuiteSpec, **options: Any) -> str:
+        """Called at planning, before any file is written: the server must answer and match the suite.
+        Returns the model name the server reports (its hello's ``model``)."""
+        actor = cls(suite, **options)
+        try:
+            return str(actor.hello.get("model") or "")
+        finally:
+            actor.close()
 
     # -- connection and handshake ---------------------------------------------------------------
     def _connect(self, first: bool = False) -> None:
