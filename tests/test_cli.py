@@ -96,3 +96,60 @@ def test_sigkill_then_resume_yields_exactly_the_planned_rows(tmp_path, kill_afte
     assert sorted(rows["episode_index"]) == list(range(6))
     assert not rows.duplicated(["task", "episode_index"]).any()
     assert not list(tmp_path.glob("*/episodes/.*.tmp"))
+
+
+# -- a first hour without friction --------------------------------------------------------------
+
+@pytest.mark.parametrize("args, says", [
+    (["run", "--epsiodes", "1"], "No such option: --epsiodes"),
+    (["run", "--suite", "toy", "--episodes", "many"], "Invalid value for '--episodes'"),
+    (["frobnicate"], "No such command 'frobnicate'"),
+])
+def test_usage_errors_are_one_line_and_exit_2(args, says):
+    res = cli(*args)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert says in " ".join(res.stderr.split()) and res.stderr.strip().startswith("error:")
+
+
+def test_no_arguments_shows_the_help_and_exits_2():
+    res = cli()
+    assert res.returncode == 2 and "Traceback" not in res.stderr + res.stdout and "Commands" in res.stdout
+
+
+def test_run_help_groups_the_options_and_shows_defaults():
+    text = cli("run", "--help").stdout
+    for panel in ("What to run", "Which episodes", "Options passed through", "Where rows go", "Execution and scale-out"):
+        assert panel in text
+    assert "(default: native)" in text and "(default: 2)" in text and "--memory" in text
+
+
+def test_a_suite_without_a_runnable_default_actor_says_which_to_pass():
+    for args in (["run", "--suite", "libero"], ["validate", "--suite", "libero"]):
+        res = cli(*args)
+        assert res.returncode == 2 and "has no default actor" in " ".join((res.stderr + res.stdout).split())
+
+
+def test_ls_tasks_prints_whole_names_counts_and_everything_with_all():
+    res = cli("ls", "tasks", "--suite", "libero-plus")
+    assert res.returncode == 0 and "shown libero-plus: 200 of" in " ".join(res.stdout.split())
+    every = cli("ls", "tasks", "--suite", "libero-plus", "--all")
+    assert "pass --all" not in every.stdout and len(every.stdout.splitlines()) > len(res.stdout.splitlines())
+    assert "RememberColor3-VLA-v0" in cli("ls", "tasks", "--suite", "mikasa").stdout
+
+
+def test_ls_memory_and_actors_say_what_each_one_is():
+    text = " ".join(cli("ls", "memory").stdout.split())
+    assert "Native video" in text and "Retrieval" in text and "memarena.policies" not in text
+    assert "openpi policy server" in " ".join(cli("ls", "actors").stdout.split())
+
+
+def test_a_run_ends_with_a_results_table(tmp_path):
+    res = cli("run", "--suite", "toy", *TOY, "--actor", "toy-oracle", "--tasks", "cue", "-o", str(tmp_path))
+    assert res.returncode == 0 and "results by task" in res.stdout and "[51.0, 100.0]" in res.stdout
+
+
+def test_report_warns_about_a_run_directory_without_rows(tmp_path):
+    (tmp_path / "empty-run").mkdir()
+    (tmp_path / "empty-run" / "manifest.json").write_text('{"planned": [1, 2]}')
+    res = cli("report", str(tmp_path), "--output", str(tmp_path / "rep"))
+    assert res.returncode == 0 and "holds no row yet (2 planned)" in " ".join(res.stderr.split())

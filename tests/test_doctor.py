@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -81,3 +82,14 @@ def test_run_with_robomme_missing_records_infrastructure_errors_without_a_traceb
     (row_file,) = (tmp_path / "runs").glob("*/episodes/*.parquet")
     row = pd.read_parquet(row_file).iloc[0]
     assert row.status == "infra_error" and "RoboMME is not importable" in row.failure_reason
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None,
+                    reason="MIKASA-Robo is not installed")
+def test_doctor_reports_the_assets_of_every_mikasa_task_with_the_fix():
+    found = {c.name: c for c in checks(SUITES.get("mikasa"))}
+    summary = next(c for name, c in found.items() if name.startswith("assets of") and "tasks" in name)
+    missing = [c for name, c in found.items() if name.startswith("assets of") and name.endswith("-VLA-v0")]
+    assert summary.ok == (not missing)
+    for c in missing:  # e.g. ShellGameTouch's YCB pack where it cannot be downloaded
+        assert not c.ok and ("download_asset" in c.fix or "copy" in c.fix)

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from memarena.errors import CorruptResult, UnsafePath, UsageError
 from memarena.run import interventions, results
 from memarena.run.plan import MAX_PLANNED_EPISODES, make_plan
-from memarena.run.runner import RunConfig, run
+from memarena.run.runner import RunConfig, prepare, run
 
 MEMARENA = [sys.executable, "-m", "memarena"]
 TOY = ["--plugin", "toy", "--suite", "toy", "--policy", "toy-last", "--actor", "toy-oracle", "--tasks", "cue"]
@@ -228,3 +228,17 @@ def test_many_small_maps_cannot_make_the_decoder_allocate_far_more_than_the_mess
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 50 * len(data)  # without the budget: ~600 MB
+
+
+def test_a_corrupt_row_that_cannot_be_moved_aside_stops_the_resume_with_its_name(tmp_path, monkeypatch):
+    run_dir = toy_run(tmp_path, episodes=2)
+    row = sorted(results.episodes_dir(run_dir).glob("*.parquet"))[0]
+    row.write_bytes(b"junk")
+
+    def refuse(self, target):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "rename", refuse)
+    with pytest.raises(results.ResultsWriteError, match="cannot be moved aside"):
+        prepare(RunConfig(suite="toy", policy="toy-last", actor="toy-oracle", tasks=("cue",), episodes=2,
+                          output=tmp_path / "runs", plugins=("toy",), resume=True))

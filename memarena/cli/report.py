@@ -29,6 +29,8 @@ def report(
     result = render_report(runs or [Path("results/runs")], output)
     shown = [p for p in result.written if Path(p).name in ("index.html", "summary.md", "leaderboard.md", "tables.md")]
     out.print(f"wrote {len(result.written)} files to {output}/: " + ", ".join(Path(p).name for p in shown))
+    for note in result.warnings:
+        console.print(f"[yellow]warning:[/] {note}")
     for problem in result.problems:
         console.print(f"[red]error:[/] {problem}")
     if result.problems:

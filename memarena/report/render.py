@@ -45,6 +45,7 @@ LEGEND = ("Bold = rank 1, underline = rank 2 among ranked rows (recomputed). *re
 class ReportResult:
     written: list[Path] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -424,6 +425,7 @@ def render_report(run_paths: list[Path], output: Path) -> ReportResult:
     output = Path(output)
     loaded = load_runs([p for p in run_paths if Path(p).exists()])
     result.problems.extend(loaded.problems)
+    result.warnings.extend(loaded.warnings)
     published, columns = load_published(), load_columns()
     result.problems.extend(f"results/published: {p}" for p in validate(published, columns))
     content = build_report(published, columns, loaded.rows)

@@ -232,6 +232,7 @@ class LoadedRuns:
     rows: pd.DataFrame
     problems: list[str] = field(default_factory=list)
     run_dirs: list[Path] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # e.g. a run directory that holds no row yet
 
 
 def find_run_dirs(paths: list[Path]) -> list[Path]:
@@ -268,18 +269,25 @@ def load_runs(paths: list[Path]) -> LoadedRuns:
     kept. An EpisodeKey present twice in one column (the same run merged twice) is kept once.
     """
     run_dirs = find_run_dirs(paths)
-    frames, problems = [], []
+    frames, problems, notes = [], [], []
     for run_dir in run_dirs:
         rows, bad = read_run(run_dir)
         frames.append(rows)
         problems.extend(bad)
+        if rows.empty and not bad:
+            try:
+                planned = len((read_manifest(run_dir) or {}).get("planned", []))
+            except CorruptResult as exc:
+                problems.append(str(exc))
+                continue
+            notes.append(f"{run_dir} holds no row yet ({planned} planned): nothing of it is in the report")
     rows = pd.concat([f for f in frames if len(f)], ignore_index=True) if any(len(f) for f in frames) else pd.DataFrame(columns=list(ROW_FIELDS))
     for col in ROW_FIELDS:  # rows of an older schema gain the new columns with defaults
         if col not in rows.columns:
             rows[col] = EpisodeRow.__dataclass_fields__[col].default
     check_consistent(rows)
     rows = rows.drop_duplicates(subset=[*COLUMN_KEYS, "task", "episode_index", "seed"], keep="first").reset_index(drop=True)
-    return LoadedRuns(rows=rows, problems=problems, run_dirs=run_dirs)
+    return LoadedRuns(rows=rows, problems=problems, run_dirs=run_dirs, warnings=notes)
 
 
 def load_rows(*paths: str | Path) -> pd.DataFrame:
