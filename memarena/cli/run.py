@@ -153,7 +153,8 @@ def _print_results(run_dir: Path) -> None:
         return
     table = Table("task", "success %", "95 % CI", "n", "crashed", "infra errors", "wall time", title="results by task",
                   title_justify="left")
-    table.columns[0].no_wrap = True  # a task name is what --tasks needs: never split it
+    for column in table.columns:  # a task name is what --tasks needs, an interval is one value: never split them
+        column.no_wrap = True
     table.columns[0].min_width = int(rows["task"].str.len().max())
     wall = rows.groupby("task")["wall_time_s"].sum()
     for r in summarize(rows, "task").to_dict("records"):
