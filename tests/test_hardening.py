@@ -167,6 +167,9 @@ def test_wrong_types_in_a_config_file_are_one_line_errors(tmp_path):
     res = cli("run", "--config", str(conf), "--output", str(tmp_path / "out"))
     one_line_error(res)
     assert "'episodes' must be a whole number" in res.stderr
+    conf.write_text("suite: toy\nplugins: [toy]\npolicy: toy-last\nactor: toy-oracle\ntasks: [cue]\n"
+                    "memory_options:\nepisodes: 1\n")  # an empty value keeps the default
+    assert cli("run", "--config", str(conf), "--output", str(tmp_path / "out")).returncode == 0
 
 
 def test_a_plugin_that_raises_is_a_one_line_error(tmp_path):

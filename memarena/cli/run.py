@@ -89,6 +89,7 @@ def build_run_config(flags_given: dict[str, Any], config_file: Optional[Path]) -
     if unknown:
         raise UsageError(f"unknown keys in {config_file}: {sorted(unknown)}; known: {sorted(fields)}")
     _check_yaml_types(merged, config_file)
+    merged = {k: v for k, v in merged.items() if v is not None}  # an empty YAML value keeps the default
     if "plugins" in merged:
         merged["plugins"] = tuple(merged["plugins"])
     merged.update({k: v for k, v in flags_given.items() if v is not None})
