@@ -224,14 +224,20 @@ def test_sequence_and_set_heads_train_on_their_own_losses():
 
 
 def test_a_suite_without_shipped_readers_is_refused_at_planning(tmp_path):
-    """No reader is shipped for mikasa-long: the run stops before any episode, naming what to do."""
+    """No reader is shipped for RoboMME: the run stops before any episode, naming what to do."""
     from memarena.errors import UsageError
     from memarena.run.prepare import prepare
     from memarena.run.runner import RunConfig
 
-    with pytest.raises(UsageError, match="no reader is shipped for suite 'mikasa-long'.*checkpoint=PATH"):
-        prepare(RunConfig(suite="mikasa-long", policy="native", actor="reference", output=tmp_path))
+    with pytest.raises(UsageError, match="no reader is shipped for suite 'robomme'.*checkpoint=PATH"):
+        prepare(RunConfig(suite="robomme", policy="native", actor="reference", output=tmp_path))
     assert not any(tmp_path.iterdir())
+
+
+def test_the_ceiling_needs_no_reader(tmp_path):
+    from memarena.run.prepare import prepare
+    from memarena.run.runner import RunConfig
+
     ceiling = prepare(RunConfig(suite="mikasa-long", policy="current", actor="reference",
                                 actor_options={"latent": "true"}, output=tmp_path))
     assert ceiling.config.actor_options["latent"] == "true"

@@ -269,6 +269,28 @@ def test_shipped_checkpoints_are_small_and_load():
         assert loaded.meta["memory_config_hash"] and loaded.meta["config_hash"]
 
 
+def test_shipped_long_horizon_readers_are_trained_for_the_long_cards_memory_configuration():
+    from memarena.checkpoints import SHIPPED_MEMORIES, shipped_checkpoint
+    from memarena.reference.train import load
+    from memarena.suites import memory_config_hash
+
+    memory = SUITES.get("mikasa-long").memory
+    for m in SHIPPED_MEMORIES:
+        meta = load(shipped_checkpoint("mikasa-long", m)).meta
+        assert meta["memory"] == m and meta["tasks"] == ["RememberColor3-Long-VLA-v0"]
+        assert meta["memory_config_hash"] == memory_config_hash(memory) != memory_config_hash(SUITES.get("mikasa").memory)
+
+
+def test_shipped_long_native_reader_reads_the_cue_through_the_delay_and_masking_the_cue_breaks_it():
+    from memarena.reference.probe import probe
+
+    data = _shipped("probe/mikasa-long")
+    plain = probe("mikasa-long", "native", data)["rows"][0]
+    masked = probe("mikasa-long", "native", data, intervene="mask:cue")["rows"][0]
+    assert plain["n_episodes"] >= 8 and plain["accuracy"] >= 0.9  # 3-way: chance 1/3
+    assert masked["accuracy"] <= plain["chance"] + 0.15
+
+
 @pytest.mark.skipif(not _shipped("mikasa-compression.pt").exists(), reason="no shipped compression checkpoint")
 def test_the_reference_actor_reads_with_the_reader_of_the_runs_interface_and_its_trained_weights(tmp_path):
     """``--policy P`` with the reference actor: the reader trained for P (``current`` has its own,

@@ -390,6 +390,14 @@ def test_report_carries_the_controlled_comparison_with_n_and_intervals(tmp_path)
 
     render_report([tmp_path / "no-runs"], tmp_path / "rep")
     text = (tmp_path / "rep" / "comparison.md").read_text()
+    short, long_ = text.split("## MIKASA-Robo long-horizon tasks (`mikasa-long`)")
     for interface in ("oracle", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"):
-        assert f"| {interface} |" in text
-    assert "(n=10)" in text and "[72, 100]" in text  # Wilson 95% of 10/10
+        assert f"| {interface} |" in short
+    assert "(n=10)" in short and "[72, 100]" in short  # Wilson 95% of 10/10
+    # the long-horizon comparison is its own table, n = 20 per cell, with its mechanism tables under it
+    assert "RememberColor3-Long" in long_ and "RememberColor3-Long" not in short
+    for interface in ("ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"):
+        assert f"| {interface} |" in long_
+    assert "(n=20)" in long_ and "(n=10)" not in long_
+    assert "#### Retrieval's uniform picks and the cue" in long_ and "#### Probe accuracy by time since the cue ended" in long_
+    assert (tmp_path / "rep" / "interfaces_long.png").stat().st_size > 0

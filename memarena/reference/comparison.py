@@ -44,14 +44,15 @@ def row_configs(suite: str = "mikasa") -> dict[str, dict]:
 
 
 def run_rows(labels: list[str], tasks: tuple[str, ...] = TASKS, episodes: int = 10, output: Path = Path("results/runs"),
-             suite: str = "mikasa", log=print) -> list[Path]:
-    """Runs the comparison rows ``labels`` with the real runner (resumable: ``resume=True``)."""
+             suite: str = "mikasa", workers: int | str = "auto", log=print) -> list[Path]:
+    """Runs the comparison rows ``labels`` with the real runner (resumable: ``resume=True``; rows do
+    not depend on ``workers``)."""
     configs = row_configs(suite)
     dirs = []
     for label_ in labels:
         c = configs[label_]
         s = run(RunConfig(suite=suite, tasks=tuple(tasks), episodes=episodes, output=Path(output),
-                          resume=True, run_name=f"comparison-{suite}-{label_}" + (f"-n{episodes}" if episodes != 10 else ""),
+                          resume=True, workers=workers, run_name=f"comparison-{suite}-{label_}" + (f"-n{episodes}" if episodes != 10 else ""),
                           **c))
         log(f"{label_}: {s.successes}/{s.counted} successes ({s.errors} errors, {s.infra_errors} infra) in {s.run_dir}")
         dirs.append(s.run_dir)
@@ -69,3 +70,20 @@ def probe_rows(data: Path, suite: str = "mikasa", interfaces: tuple[str, ...] = 
                 continue
             out += probe(suite, m, data, intervene=None if spec == "none" else spec)["rows"]
     return pd.DataFrame(out)
+
+
+def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: int, probe_data: Path, directory: Path,
+              output: Path = Path("results/runs"), mechanisms: bool = False, log=print) -> None:
+    """Runs (or resumes) the rows, probes the shipped readers on ``probe_data`` and writes the stored
+    comparison under ``directory`` (with the mechanism tables when ``mechanisms``)."""
+    from memarena.run.results import load_runs
+
+    dirs = run_rows(labels, tasks, episodes, output, suite, log=log)
+    rows = load_runs(dirs).rows
+    store(rows, probe_rows(Path(probe_data), suite), directory)
+    if mechanisms:
+        from memarena.reference.mechanism import measure
+
+        for name, table in measure(Path(probe_data), suite, INTERFACES).items():
+            table.to_csv(Path(directory) / name, index=False)
+    log(f"wrote {directory}")

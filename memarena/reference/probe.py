@@ -20,6 +20,8 @@ return (``[cue / f_c, (cue+empty) / f_c)``: an empty table).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,13 +50,30 @@ def resolve_spec(spec: str | None, ep: dict[str, Any], hz: float) -> str | None:
     return "+".join(out)
 
 
-def probe(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | str | None = None,
-          intervene: str | None = None, tasks: list[str] | None = None, memory_options: dict | None = None) -> dict[str, Any]:
-    """Latent accuracy of ``checkpoint``'s reader through ``memory`` on the episodes under ``data``."""
+@dataclass(frozen=True)
+class Read:
+    """One read of the latent at a memory-dependent decision of a held-out episode."""
+
+    task: str
+    episode: str  # the recording's file stem
+    step: int  # control step of the read
+    since_cue_s: float  # seconds since the last cue step (cue tasks; NaN otherwise)
+    correct: bool
+    sq_error: float  # squared L2 error (continuous latents; NaN otherwise)
+    prior_correct: bool | None  # whether the range's centre would be correct (continuous latents)
+    last: bool  # the episode's last query read
+
+
+def reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | str | None = None,
+          intervene: str | None = None, tasks: list[str] | None = None,
+          memory_options: dict | None = None, steps: Callable[[dict, Any], np.ndarray] = query_steps,
+          ) -> tuple[list[Read], Any, int]:
+    """Every read of ``checkpoint``'s reader through ``memory`` at the frames ``steps(ep, spec)`` picks
+    (default: the query steps) of the episodes under ``data``: ``(reads, loaded checkpoint, episodes found)``."""
     import torch
 
     from memarena.checkpoints import shipped_checkpoint
-    from memarena.reference.reader import featurize
+    from memarena.reference.reader import featurize, predict
     from memarena.run import interventions
 
     torch.set_num_threads(1)
@@ -72,7 +91,8 @@ def probe(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | s
     files = [f for f in files if load_episode(f)["meta"]["task"] in loaded.meta["tasks"]]
     if not files:
         raise UsageError(f"no held-out episodes under {data} for {loaded.meta['tasks']}")
-    per_task: dict[str, dict[str, list]] = {}
+    hz = spec_suite.memory.control_hz
+    out: list[Read] = []
     for f in files:
         ep = load_episode(f)
         task = ep["meta"]["task"]
@@ -80,34 +100,41 @@ def probe(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | s
         if intervene and (":cue" in intervene or ":delay" in intervene) and not cued(spec):
             continue  # cue / delay spans exist for cue tasks only
         mem = make_memory(memory, memory_options, module=module)
-        concrete = resolve_spec(intervene, ep, spec_suite.memory.control_hz)
+        concrete = resolve_spec(intervene, ep, hz)
         wrap = interventions.parse(concrete) if concrete else None
         key = EpisodeKey(spec_suite.name, task, int(ep["meta"]["episode_index"]), int(ep["meta"]["seed"]))
         ctxs = replay(mem, ep, spec_suite.memory, wrap=wrap, key=key)
-        q = query_steps(ep, spec)
+        q = steps(ep, spec)
         if wrap is not None:  # a history edit: decisions whose current frame is itself edited are not history reads
             spans = [(e.start_s, e.end_s) for e in wrap.edits if hasattr(e, "start_s")]
             q = np.asarray([i for i in q if not any(a <= float(ep["t"][i]) < b for a, b in spans)], np.int64)
-        if not len(q):
-            continue
-        from memarena.reference.reader import predict
+        cue_end = cue_phases(ep)[0] if cued(spec) else None
+        for n, i in enumerate(q):
+            pred, true = predict(loaded.reader, featurize(ctxs[i]), spec.head, spec.n or None, spec), ep["latent"][i]
+            step = int(ep["steps"][i])
+            cont = spec.kind == "continuous"
+            out.append(Read(task, f.stem, step, (step - cue_end) / hz if cue_end is not None else float("nan"),
+                            bool(spec.correct(pred, true)),
+                            float(np.sum((np.asarray(pred) - np.asarray(true)) ** 2)) if cont else float("nan"),
+                            bool(spec.correct(np.asarray(spec.mean, np.float32), true)) if cont else None,
+                            n == len(q) - 1))
+    return out, loaded, len(files)
 
-        preds = [predict(loaded.reader, featurize(ctxs[i]), spec.head, spec.n or None, spec) for i in q]
-        true = [ep["latent"][i] for i in q]
-        rec = per_task.setdefault(task, {"correct": [], "sq": [], "last": [], "prior": []})
-        if spec.kind == "continuous":  # chance: the range's centre as the read
-            rec["prior"] += [spec.correct(np.asarray(spec.mean, np.float32), t) for t in true]
-        rec["correct"] += [spec.correct(p, t) for p, t in zip(preds, true, strict=True)]
-        if spec.kind == "continuous":
-            rec["sq"] += [float(np.sum((np.asarray(p) - np.asarray(t)) ** 2)) for p, t in zip(preds, true, strict=True)]
-        rec["last"].append(spec.correct(preds[-1], true[-1]))
+
+def probe(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | str | None = None,
+          intervene: str | None = None, tasks: list[str] | None = None, memory_options: dict | None = None) -> dict[str, Any]:
+    """Latent accuracy of ``checkpoint``'s reader through ``memory`` on the episodes under ``data``."""
+    found, loaded, episodes = reads(suite, memory, data, checkpoint, intervene, tasks, memory_options)
     rows = []
-    for task, rec in sorted(per_task.items()):
+    for task in sorted({r.task for r in found}):
+        rec = [r for r in found if r.task == task]
         spec = latent_for(task)
-        row = {"suite": suite, "task": task, "memory": memory, "intervention": intervene or "none",
-               "accuracy": float(np.mean(rec["correct"])), "episode_accuracy": float(np.mean(rec["last"])),
-               "chance": float(np.mean(rec["prior"])) if rec["prior"] else spec.chance, "n_episodes": len(rec["last"]), "n_reads": len(rec["correct"]),
-               "rmse": float(np.sqrt(np.mean(rec["sq"]))) if rec["sq"] else float("nan"),
-               "checkpoint_sha256": loaded.sha256[:16], "config_hash": loaded.meta.get("config_hash", "")}
-        rows.append(row)
-    return {"rows": rows, "checkpoint": str(path), "episodes": len(files)}
+        prior = [r.prior_correct for r in rec if r.prior_correct is not None]
+        sq = [r.sq_error for r in rec if not np.isnan(r.sq_error)]
+        rows.append({"suite": suite, "task": task, "memory": memory, "intervention": intervene or "none",
+                     "accuracy": float(np.mean([r.correct for r in rec])),
+                     "episode_accuracy": float(np.mean([r.correct for r in rec if r.last])),
+                     "chance": float(np.mean(prior)) if prior else spec.chance, "n_episodes": sum(r.last for r in rec),
+                     "n_reads": len(rec), "rmse": float(np.sqrt(np.mean(sq))) if sq else float("nan"),
+                     "checkpoint_sha256": loaded.sha256[:16], "config_hash": loaded.meta.get("config_hash", "")})
+    return {"rows": rows, "checkpoint": str(loaded.path), "episodes": episodes}

@@ -16,7 +16,9 @@ probed). Rows are labelled:
 
 The stored form lives under ``results/comparison/``: ``runs.csv`` (the run rows' key columns) and
 ``probe.csv`` (probe rows), written by :func:`memarena.reference.comparison.store`; :func:`load_stored`
-reads them back, :func:`to_markdown` renders the table the report embeds.
+reads them back, :func:`to_markdown` renders the table the report embeds. The long-horizon
+comparison (suite ``mikasa-long``) is stored the same way under ``results/comparison-long/``, with
+its mechanism measurements (:mod:`memarena.reference.mechanism`) beside it.
 """
 
 from __future__ import annotations
@@ -28,7 +30,15 @@ import pandas as pd
 from memarena.report.published import RESULTS_DIR
 from memarena.report.stats import wilson_interval
 
-COMPARISON_DIR = RESULTS_DIR / "comparison"  # the stored comparison the report embeds
+COMPARISON_DIR = RESULTS_DIR / "comparison"  # the stored comparison the report embeds (short MIKASA tasks)
+COMPARISON_LONG_DIR = RESULTS_DIR / "comparison-long"  # the long-horizon one (suite mikasa-long)
+# suite -> (title, stored comparison): each is its own table in the report
+STORED = {"mikasa": ("MIKASA-Robo short tasks (`mikasa`)", COMPARISON_DIR),
+          "mikasa-long": ("MIKASA-Robo long-horizon tasks (`mikasa-long`)", COMPARISON_LONG_DIR)}
+# mechanism measurements stored beside a comparison (file -> heading), rendered under its table
+MECHANISMS = {"retrieval_coverage.csv": "Retrieval's uniform picks and the cue",
+              "probe_decay.csv": "Probe accuracy by time since the cue ended",
+              "answer_reads.csv": "Read accuracy at the decisions after the cubes are back"}
 
 ORDER = ("oracle", "ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "symbolic", "current")
 RUN_COLUMNS = ("run_id", "suite", "task", "episode_index", "seed", "policy", "actor", "checkpoint_sha256", "intervention",
@@ -119,6 +129,30 @@ def to_markdown(table: pd.DataFrame) -> str:
         lines.append(f"| {iface} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("Cells: closed-loop success % [Wilson 95%] (episodes) · latent probe accuracy % on held-out recorded episodes.")
+    return "\n".join(lines)
+
+
+def interventions_markdown(table: pd.DataFrame) -> str:
+    """Probe accuracy without / with the cue masked / with the evidence-free delay masked, per task
+    (interfaces probed with a mask only; empty when none was)."""
+    t = table[(table["task"] != "mean") & table["probe_mask_cue"].notna()]
+    if t.empty:
+        return ""
+    tasks = list(dict.fromkeys(t["task"]))
+
+    def pct(x) -> str:
+        return "–" if pd.isna(x) else f"{100 * x:.0f}"
+
+    lines = ["| interface | " + " | ".join(f"{task} none / cue / delay" for task in tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for iface in dict.fromkeys(t["interface"]):
+        cells = []
+        for task in tasks:
+            r = t[(t["interface"] == iface) & (t["task"] == task)]
+            cells.append("" if r.empty else " / ".join(pct(r.iloc[0][c]) for c in ("probe_accuracy", "probe_mask_cue", "probe_mask_delay")))
+        lines.append(f"| {iface} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Probe accuracy % on the held-out episodes: as recorded / the cue frames grayed / the empty delay grayed "
+                 "(decisions whose own frame is grayed are left out).")
     return "\n".join(lines)
 
 

@@ -97,19 +97,41 @@ def summary_markdown(rows: pd.DataFrame) -> str:
     return "".join(parts)
 
 
+def frame_markdown(df: pd.DataFrame) -> str:
+    """A plain Markdown table of ``df`` (floats to two decimals)."""
+    def cell(v) -> str:
+        return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines)
+
+
 def comparison_markdown(rows: pd.DataFrame) -> str:
-    """The controlled comparison of interfaces on MIKASA: from local reference-reader runs when there
-    are any, and from the stored measured runs under ``results/comparison/`` (with their run ids)."""
+    """The controlled comparisons of interfaces on MIKASA, one section per suite
+    (:data:`memarena.report.comparison.STORED`): from local reference-reader runs of that suite when
+    there are any, and from its stored measured runs (with their run ids and mechanism tables)."""
     parts = ["# Controlled comparison of memory interfaces (MIKASA-Robo, reference reader)\n"]
-    store = comparison.COMPARISON_DIR
-    local = rows[(rows["suite"] == "mikasa") & rows["actor"].isin(["reference", "oracle"])] if not rows.empty else rows
-    stored, probe = comparison.load_stored(store) if (store / "runs.csv").exists() else (None, None)
-    if not local.empty:
-        parts.append("\n## Reproduced runs in this report\n\n" + comparison.to_markdown(comparison.comparison_table(local, probe)))
-    if stored is not None:
-        runs = ", ".join(sorted(stored["run_id"].unique()))
-        parts.append(f"\n## Stored runs (`results/comparison/`, runs {runs})\n\n"
-                     + comparison.to_markdown(comparison.comparison_table(stored, probe)))
+    for suite, (title, store) in comparison.STORED.items():
+        local = rows[(rows["suite"] == suite) & rows["actor"].isin(["reference", "oracle"])] if not rows.empty else rows
+        stored, probe = comparison.load_stored(store) if (store / "runs.csv").exists() else (None, None)
+        section = []
+        if not local.empty:
+            section.append("\n### Reproduced runs in this report\n\n"
+                           + comparison.to_markdown(comparison.comparison_table(local, probe)))
+        if stored is not None:
+            runs = ", ".join(sorted(stored["run_id"].unique()))
+            table = comparison.comparison_table(stored, probe)
+            section.append(f"\n### Stored runs (`results/{store.name}/`, runs {runs})\n\n" + comparison.to_markdown(table) + "\n")
+            masked = comparison.interventions_markdown(table)
+            if masked:
+                section.append("\n#### Probes under history interventions\n\n" + masked + "\n")
+            for name, heading in comparison.MECHANISMS.items():
+                if (store / name).exists():
+                    section.append(f"\n#### {heading} (`results/{store.name}/{name}`)\n\n"
+                                   + frame_markdown(pd.read_csv(store / name)) + "\n")
+        if section:
+            parts.append(f"\n## {title}\n" + "".join(section))
     if len(parts) == 1:
         parts.append("\nNo comparison runs yet: see docs/reference.md.\n")
     return "".join(parts)

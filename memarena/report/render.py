@@ -10,6 +10,7 @@ paired differences, figures); :func:`render_report` alone reads run directories 
                                tables/<name>.tex one each, to \\input into a paper
     radar.png/.pdf/.csv        headline per suite: the paper's named methods, the rest as a band
     interfaces.png/.pdf/.csv   the controlled comparison of memory interfaces, Wilson 95% intervals
+    interfaces_long.*          the same for the long-horizon tasks (mikasa-long), once stored
     robomme_categories.png/.pdf/.csv
     comparison.md              the controlled comparison (stored runs, and local ones when there are any)
     recomputation.md           printed averages that their parts do not reproduce (memarena.report.published)
@@ -72,14 +73,16 @@ class ReportContent:
     grid: list[GridRow] = field(default_factory=list)
 
 
-def _figures(board: dict, tables: list[Table], comparison_rows: pd.DataFrame, probe: pd.DataFrame | None) -> dict:
+def _figures(board: dict, tables: list[Table], stored: dict[str, tuple[pd.DataFrame, pd.DataFrame | None]]) -> dict:
     from memarena.report import plots  # matplotlib is imported only when a report is built
 
     radar = plots.radar_data(board)
     figures = {"radar": (plots.radar(radar), radar)}
-    if not comparison_rows.empty:
-        data = plots.interface_data(comparison.comparison_table(comparison_rows, probe))
-        figures["interfaces"] = (plots.interfaces(data), data)
+    for suite, name, where in (("mikasa", "interfaces", "MIKASA-Robo"), ("mikasa-long", "interfaces_long", "MIKASA-Robo long-horizon")):
+        if suite in stored:
+            data = plots.interface_data(comparison.comparison_table(*stored[suite]))
+            title = f"Controlled comparison of memory interfaces ({where}, reference reader)"
+            figures[name] = (plots.interfaces(data, title=title), data)
     robomme = next((t for t in tables if t.table == "tab:robomme"), None)
     if robomme is not None:
         data = plots.category_data(robomme)
@@ -94,10 +97,11 @@ def build_report(published: pd.DataFrame, columns: pd.DataFrame, runs: pd.DataFr
     tables = build_tables(published, columns, runs)
     board = lb.leaderboard(tables)
     suites, grid = build_grid(board, coverage_by_column(runs, plans or {}), cost_by_model(runs))
-    store = comparison.COMPARISON_DIR  # the interface chart shows the stored comparison, the one the README cites
-    stored, probe = comparison.load_stored(store) if (store / "runs.csv").exists() else (pd.DataFrame(), None)
+    # the interface charts show the stored comparisons, the ones the docs cite
+    stored = {suite: comparison.load_stored(store) for suite, (_, store) in comparison.STORED.items()
+              if (store / "runs.csv").exists()}
     return ReportContent(tables, board, audit_averages(published, columns), paired.paired_differences(runs),
-                         _figures(board, tables, stored, probe), suites, grid)
+                         _figures(board, tables, stored), suites, grid)
 
 
 def _protocols(suites: list[str]) -> dict[str, str]:

@@ -1,0 +1,127 @@
+"""Why interfaces differ, measured on held-out recorded episodes (no simulator, no reader for the first):
+
+* :func:`retrieval_coverage`: how often retrieval's uniform picks hold the evidence at the
+  memory-dependent decisions: a frame of the cue (RememberColor, BunchOfColors) or of *every*
+  colour of a sequence (SeqOfColors). The picks are the memory's own (``RetrievalMemory.picks``),
+  replayed through the same sampled stream a run writes.
+* :func:`probe_decay`: a reader's probe accuracy by the time since the cue ended (seconds, binned),
+  from :func:`memarena.reference.probe.reads`: how fast what an interface holds fades over the delay.
+* :func:`answer_reads`: the same reader's accuracy at the decisions *after* the cubes are back
+  (the probe's window ends one step after they return), when the arm moves and new frames of the
+  cubes on the table enter every interface's history.
+
+Cue spans come from the recorded env state: RememberColor and BunchOfColors show their cue on steps
+``[0, cue)``; SeqOfColors shows colour ``j`` of ``L`` on ``[j d, (j + 1) d)`` with ``d = cue / L``
+(MIKASA's ``cue_step_duration_per_env``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from memarena.reference.collect import episode_files, load_episode
+from memarena.reference.latents import latent_for
+from memarena.reference.train import cue_phases, cued, episode_frames, query_steps
+from memarena.registry import MEMORY, SUITES
+from memarena.window import is_sample
+
+
+def cue_spans(ep: dict) -> list[tuple[int, int]]:
+    """Half-open step spans ``[a, b)`` of each piece of evidence an answer needs."""
+    spec = latent_for(ep["meta"]["task"])
+    cue, _ = cue_phases(ep)
+    if spec.kind == "sequence":
+        d = cue // spec.length
+        return [(j * d, (j + 1) * d) for j in range(spec.length)]
+    return [(0, cue)]
+
+
+def retrieval_coverage(data: Path | list[Path], suite: str, k: int = 8, tasks: list[str] | None = None) -> pd.DataFrame:
+    """Per task: the share of memory-dependent decisions (``query_steps`` on the card's decision
+    schedule, ``step % n_e == 0``) at which the ``k`` uniform picks hold a frame of every cue span
+    (``covered``), the mean number of picked cue frames (``cue_frames``), and how many samples the
+    stream held then (``samples``, mean)."""
+    spec_suite = SUITES.get(suite)
+    config, n_e = spec_suite.memory, spec_suite.memory.execute_steps
+    rows = []
+    for f in episode_files(data, tasks):
+        ep = load_episode(f)
+        spec = latent_for(ep["meta"]["task"])
+        if not cued(spec):
+            continue
+        spans = cue_spans(ep)
+        query = {int(ep["steps"][i]) for i in query_steps(ep, spec)}
+        mem = MEMORY.get("retrieval")(k=k)
+        mem.reset(ep["meta"]["instruction"], config)
+        sample_step: list[int] = []  # sample number -> its control step
+        for frame in episode_frames(ep, privileged=False):
+            step = int(frame.step)
+            mem.write(frame)
+            if is_sample(step, config.stride):
+                sample_step.append(step)
+            if step in query and step % n_e == 0:
+                picked = [sample_step[i] for i in mem.picks()]
+                hits = [any(a <= s < b for s in picked) for a, b in spans]
+                rows.append({"task": ep["meta"]["task"], "episode": f.stem, "step": step, "covered": all(hits),
+                             "cue_frames": sum(any(a <= s < b for a, b in spans) for s in picked),
+                             "samples": len(sample_step)})
+    if not rows:
+        return pd.DataFrame(columns=["task", "decisions", "episodes", "covered", "cue_frames", "samples"])
+    df = pd.DataFrame(rows)
+    return (df.groupby("task").agg(decisions=("covered", "size"), episodes=("episode", "nunique"),
+                                   covered=("covered", "mean"), cue_frames=("cue_frames", "mean"),
+                                   samples=("samples", "mean")).reset_index())
+
+
+def probe_decay(suite: str, memory: str, data: Path | list[Path], bins_s: tuple[float, ...] = (0, 5, 10, 20, 40),
+                checkpoint: Path | str | None = None, tasks: list[str] | None = None) -> pd.DataFrame:
+    """Probe accuracy of ``memory``'s reader by seconds since the cue ended, in bins
+    ``[bins_s[i], bins_s[i+1])`` (the last open-ended): task, memory, bin, accuracy, n_reads."""
+    from memarena.reference.probe import reads
+
+    found, _, _ = reads(suite, memory, data, checkpoint=checkpoint, tasks=tasks)
+    edges = list(bins_s) + [np.inf]
+    rows = []
+    for task in sorted({r.task for r in found}):
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            sel = [r.correct for r in found if r.task == task and lo <= r.since_cue_s < hi]
+            if sel:
+                label_ = f"{lo:g}-{hi:g}s" if np.isfinite(hi) else f">={lo:g}s"
+                rows.append({"task": task, "memory": memory, "bin": label_, "accuracy": float(np.mean(sel)),
+                             "n_reads": len(sel)})
+    return pd.DataFrame(rows, columns=["task", "memory", "bin", "accuracy", "n_reads"])
+
+
+def answer_steps(ep: dict, spec, n_e: int = 8) -> np.ndarray:
+    """Frame indices of the decisions (``step % n_e == 0``) after the cue task's answer phase began."""
+    cue, empty = cue_phases(ep)
+    steps = np.asarray(ep["steps"])
+    return np.arange(len(steps))[(steps > cue + empty + 1) & (steps % n_e == 0)]
+
+
+def answer_reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | str | None = None,
+                 tasks: list[str] | None = None) -> pd.DataFrame:
+    """Per task: accuracy of ``memory``'s reader at the decisions after the cubes are back
+    (:func:`answer_steps`, on the suite's ``n_e``), with the reads and episodes it pooled."""
+    from memarena.reference.probe import reads
+
+    n_e = SUITES.get(suite).memory.execute_steps
+    found, _, _ = reads(suite, memory, data, checkpoint=checkpoint, tasks=tasks,
+                        steps=lambda ep, spec: answer_steps(ep, spec, n_e) if cued(spec) else np.zeros(0, np.int64))
+    rows = [{"task": task, "memory": memory, "accuracy": float(np.mean([r.correct for r in found if r.task == task])),
+             "n_reads": sum(r.task == task for r in found), "episodes": len({r.episode for r in found if r.task == task})}
+            for task in sorted({r.task for r in found})]
+    return pd.DataFrame(rows, columns=["task", "memory", "accuracy", "n_reads", "episodes"])
+
+
+def measure(data: Path | list[Path], suite: str, interfaces: tuple[str, ...]) -> dict[str, pd.DataFrame]:
+    """The stored mechanism tables (file name -> table, :data:`memarena.report.comparison.MECHANISMS`):
+    retrieval's coverage of the cue, and every interface's probe decay (``symbolic-gt`` reads the
+    answer from privileged state and is left out)."""
+    pixels = [m for m in interfaces if m != "symbolic-gt"]
+    return {"retrieval_coverage.csv": retrieval_coverage(data, suite),
+            "probe_decay.csv": pd.concat([probe_decay(suite, m, data) for m in pixels], ignore_index=True),
+            "answer_reads.csv": pd.concat([answer_reads(suite, m, data) for m in pixels], ignore_index=True)}

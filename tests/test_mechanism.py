@@ -1,0 +1,71 @@
+"""The mechanism measurements behind the comparisons (:mod:`memarena.reference.mechanism`).
+
+Retrieval's coverage is checked on recordings laid out as a ``mikasa-long`` recording is (the
+samples of the 2 fps stream and the decisions every 8 steps), with cue spans as the MIKASA envs draw
+them; the probe decay on the shipped held-out episodes and readers.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from memarena.reference.mechanism import cue_spans, probe_decay, retrieval_coverage
+
+SHIPPED = Path(__file__).resolve().parents[1] / "memarena" / "checkpoints"
+
+
+def _recording(path: Path, task: str, cue: int, empty: int, steps: int, latent) -> Path:
+    """A recorded episode of ``task`` as ``memarena collect --suite mikasa-long`` lays it out."""
+    kept = sorted(set(range(0, steps + 1, 10)) | set(range(0, steps + 1, 8)))
+    n = len(kept)
+    state = json.dumps({"state": {"cue_steps_per_env": cue, "empty_steps_per_env": empty}})
+    meta = {"suite": "mikasa-long", "task": task, "episode_index": 0, "seed": 10000, "instruction": "remember",
+            "motion": "oracle", "success": True, "steps": steps}
+    file = path / f"{task}__00000__10000.npz"
+    np.savez_compressed(file, history=np.zeros((n, 8, 8, 3), np.uint8), wrist=np.zeros((n, 8, 8, 3), np.uint8),
+                        proprio=np.zeros((n, 7), np.float32), steps=np.asarray(kept, np.int64),
+                        t=np.asarray(kept, np.float32) / 20.0, latent=np.asarray([latent] * n),
+                        privileged=np.asarray([state] * n), meta=np.asarray(json.dumps(meta)))
+    return file
+
+
+def test_a_sequence_shows_each_colour_for_an_equal_share_of_the_cue(tmp_path):
+    from memarena.reference.collect import load_episode
+
+    ep = load_episode(_recording(tmp_path, "SeqOfColors3-Long-VLA-v0", cue=30, empty=300, steps=400, latent=[1, 2, 3]))
+    assert cue_spans(ep) == [(0, 10), (10, 20), (20, 30)]
+    rc = load_episode(_recording(tmp_path, "RememberColor3-Long-VLA-v0", cue=40, empty=300, steps=400, latent=1))
+    assert cue_spans(rc) == [(0, 40)]
+
+
+def test_uniform_picks_lose_a_sequence_of_short_cues_once_the_stream_outgrows_them(tmp_path):
+    """Three 10-step colours are samples 0, 1, 2. The 8 uniform picks round(linspace(0, n-1, 8)) hold
+    all three while n <= 9 samples (decision steps 32..88), and miss sample 1 or 2 after that: 8 of
+    the 38 decisions (steps 32, 40, ..., 328) of the delay."""
+    _recording(tmp_path, "SeqOfColors3-Long-VLA-v0", cue=30, empty=300, steps=400, latent=[1, 2, 3])
+    row = retrieval_coverage(tmp_path, "mikasa-long").iloc[0]
+    assert row["decisions"] == 38 and row["episodes"] == 1
+    assert row["covered"] == pytest.approx(8 / 38)
+
+
+def test_uniform_picks_always_hold_a_cue_at_the_start(tmp_path):
+    """Frame 0 is always a pick, so a cue shown from step 0 is never lost, however long the delay."""
+    _recording(tmp_path, "RememberColor3-Long-VLA-v0", cue=10, empty=500, steps=600, latent=2)
+    row = retrieval_coverage(tmp_path, "mikasa-long").iloc[0]
+    assert row["covered"] == 1.0 and row["cue_frames"] == 1.0 and row["decisions"] == 62  # steps 16, 24, ..., 504
+
+
+def test_probe_decay_bins_every_read_of_the_probe_by_time_since_the_cue():
+    from memarena.reference.probe import probe
+
+    data, tasks = SHIPPED / "probe" / "mikasa", ["RememberColor3-VLA-v0"]
+    decay = probe_decay("mikasa", "native", data, bins_s=(0, 0.25, 0.5), tasks=tasks)
+    whole = probe("mikasa", "native", data, tasks=tasks)["rows"][0]
+    assert list(decay["bin"]) == ["0-0.25s", "0.25-0.5s", ">=0.5s"][: len(decay)]
+    assert decay["n_reads"].sum() == whole["n_reads"]
+    pooled = (decay["accuracy"] * decay["n_reads"]).sum() / decay["n_reads"].sum()
+    assert pooled == pytest.approx(whole["accuracy"])
