@@ -95,7 +95,7 @@ def probe_decay(suite: str, memory: str, data: Path | list[Path], bins_s: tuple[
     return pd.DataFrame(rows, columns=["task", "memory", "bin", "accuracy", "n_reads"])
 
 
-def answer_steps(ep: dict, spec, n_e: int = 8) -> np.ndarray:
+def answer_steps(ep: dict, n_e: int) -> np.ndarray:
     """Frame indices of the decisions (``step % n_e == 0``) after the cue task's answer phase began."""
     cue, empty = cue_phases(ep)
     steps = np.asarray(ep["steps"])
@@ -110,7 +110,7 @@ def answer_reads(suite: str, memory: str, data: Path | list[Path], checkpoint: P
 
     n_e = SUITES.get(suite).memory.execute_steps
     found, _, _ = reads(suite, memory, data, checkpoint=checkpoint, tasks=tasks,
-                        steps=lambda ep, spec: answer_steps(ep, spec, n_e) if cued(spec) else np.zeros(0, np.int64))
+                        steps=lambda ep, spec: answer_steps(ep, n_e) if cued(spec) else np.zeros(0, np.int64))
     rows = [{"task": task, "memory": memory, "accuracy": float(np.mean([r.correct for r in found if r.task == task])),
              "n_reads": sum(r.task == task for r in found), "episodes": len({r.episode for r in found if r.task == task})}
             for task in sorted({r.task for r in found})]

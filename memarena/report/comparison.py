@@ -24,6 +24,7 @@ its mechanism measurements (:mod:`memarena.reference.mechanism`) beside it.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import pandas as pd
 
@@ -32,9 +33,22 @@ from memarena.report.stats import wilson_interval
 
 COMPARISON_DIR = RESULTS_DIR / "comparison"  # the stored comparison the report embeds (short MIKASA tasks)
 COMPARISON_LONG_DIR = RESULTS_DIR / "comparison-long"  # the long-horizon one (suite mikasa-long)
-# suite -> (title, stored comparison): each is its own table in the report
-STORED = {"mikasa": ("MIKASA-Robo short tasks (`mikasa`)", COMPARISON_DIR),
-          "mikasa-long": ("MIKASA-Robo long-horizon tasks (`mikasa-long`)", COMPARISON_LONG_DIR)}
+
+
+class Stored(NamedTuple):
+    """A stored comparison the report renders: its section title, directory, figure name and figure title."""
+
+    title: str
+    directory: Path
+    figure: str
+    figure_title: str
+
+
+# suite -> its stored comparison: each is its own table and figure in the report
+STORED = {"mikasa": Stored("MIKASA-Robo short tasks (`mikasa`)", COMPARISON_DIR, "interfaces",
+                           "Controlled comparison of memory interfaces (MIKASA-Robo, reference reader)"),
+          "mikasa-long": Stored("MIKASA-Robo long-horizon tasks (`mikasa-long`)", COMPARISON_LONG_DIR, "interfaces_long",
+                                "Controlled comparison of memory interfaces (MIKASA-Robo long-horizon, reference reader)")}
 # mechanism measurements stored beside a comparison (file -> heading), rendered under its table
 MECHANISMS = {"retrieval_coverage.csv": "Retrieval's uniform picks and the cue",
               "probe_decay.csv": "Probe accuracy by time since the cue ended",
@@ -108,11 +122,12 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
     return table.sort_values(["_r", "interface", "_t"]).drop(columns=["_r", "_t"]).reset_index(drop=True)
 
 
+def _pct(x) -> str:
+    return "–" if pd.isna(x) else f"{100 * x:.0f}"
+
+
 def to_markdown(table: pd.DataFrame) -> str:
     """Interfaces as rows, tasks as columns: ``success% [lo, hi] (n) · probe%`` per cell."""
-    def pct(x) -> str:
-        return "–" if pd.isna(x) else f"{100 * x:.0f}"
-
     tasks = [t for t in dict.fromkeys(table["task"]) if t != "mean"] + ["mean"]
     lines = ["| interface | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
     for iface in dict.fromkeys(table["interface"]):
@@ -123,8 +138,8 @@ def to_markdown(table: pd.DataFrame) -> str:
                 cells.append("")
                 continue
             r = r.iloc[0]
-            s = "–" if pd.isna(r["n"]) or not r["n"] else f"{pct(r['success'])} [{pct(r['ci_low'])}, {pct(r['ci_high'])}] (n={int(r['n'])})"
-            probe = "" if pd.isna(r["probe_accuracy"]) else f" · probe {pct(r['probe_accuracy'])}"
+            s = "–" if pd.isna(r["n"]) or not r["n"] else f"{_pct(r['success'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}] (n={int(r['n'])})"
+            probe = "" if pd.isna(r["probe_accuracy"]) else f" · probe {_pct(r['probe_accuracy'])}"
             cells.append(s + probe)
         lines.append(f"| {iface} | " + " | ".join(cells) + " |")
     lines.append("")
@@ -140,15 +155,12 @@ def interventions_markdown(table: pd.DataFrame) -> str:
         return ""
     tasks = list(dict.fromkeys(t["task"]))
 
-    def pct(x) -> str:
-        return "–" if pd.isna(x) else f"{100 * x:.0f}"
-
     lines = ["| interface | " + " | ".join(f"{task} none / cue / delay" for task in tasks) + " |", "|---|" + "---|" * len(tasks)]
     for iface in dict.fromkeys(t["interface"]):
         cells = []
         for task in tasks:
             r = t[(t["interface"] == iface) & (t["task"] == task)]
-            cells.append("" if r.empty else " / ".join(pct(r.iloc[0][c]) for c in ("probe_accuracy", "probe_mask_cue", "probe_mask_delay")))
+            cells.append("" if r.empty else " / ".join(_pct(r.iloc[0][c]) for c in ("probe_accuracy", "probe_mask_cue", "probe_mask_delay")))
         lines.append(f"| {iface} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("Probe accuracy % on the held-out episodes: as recorded / the cue frames grayed / the empty delay grayed "

@@ -112,7 +112,7 @@ def comparison_markdown(rows: pd.DataFrame) -> str:
     (:data:`memarena.report.comparison.STORED`): from local reference-reader runs of that suite when
     there are any, and from its stored measured runs (with their run ids and mechanism tables)."""
     parts = ["# Controlled comparison of memory interfaces (MIKASA-Robo, reference reader)\n"]
-    for suite, (title, store) in comparison.STORED.items():
+    for suite, (title, store, _, _) in comparison.STORED.items():
         local = rows[(rows["suite"] == suite) & rows["actor"].isin(["reference", "oracle"])] if not rows.empty else rows
         stored, probe = comparison.load_stored(store) if (store / "runs.csv").exists() else (None, None)
         section = []

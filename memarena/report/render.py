@@ -78,11 +78,9 @@ def _figures(board: dict, tables: list[Table], stored: dict[str, tuple[pd.DataFr
 
     radar = plots.radar_data(board)
     figures = {"radar": (plots.radar(radar), radar)}
-    for suite, name, where in (("mikasa", "interfaces", "MIKASA-Robo"), ("mikasa-long", "interfaces_long", "MIKASA-Robo long-horizon")):
-        if suite in stored:
-            data = plots.interface_data(comparison.comparison_table(*stored[suite]))
-            title = f"Controlled comparison of memory interfaces ({where}, reference reader)"
-            figures[name] = (plots.interfaces(data, title=title), data)
+    for suite, (rows, probe) in stored.items():
+        data = plots.interface_data(comparison.comparison_table(rows, probe))
+        figures[comparison.STORED[suite].figure] = (plots.interfaces(data, title=comparison.STORED[suite].figure_title), data)
     robomme = next((t for t in tables if t.table == "tab:robomme"), None)
     if robomme is not None:
         data = plots.category_data(robomme)
@@ -98,8 +96,8 @@ def build_report(published: pd.DataFrame, columns: pd.DataFrame, runs: pd.DataFr
     board = lb.leaderboard(tables)
     suites, grid = build_grid(board, coverage_by_column(runs, plans or {}), cost_by_model(runs))
     # the interface charts show the stored comparisons, the ones the docs cite
-    stored = {suite: comparison.load_stored(store) for suite, (_, store) in comparison.STORED.items()
-              if (store / "runs.csv").exists()}
+    stored = {suite: comparison.load_stored(c.directory) for suite, c in comparison.STORED.items()
+              if (c.directory / "runs.csv").exists()}
     return ReportContent(tables, board, audit_averages(published, columns), paired.paired_differences(runs),
                          _figures(board, tables, stored), suites, grid)
 
