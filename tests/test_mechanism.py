@@ -69,3 +69,32 @@ def test_probe_decay_bins_every_read_of_the_probe_by_time_since_the_cue():
     assert decay["n_reads"].sum() == whole["n_reads"]
     pooled = (decay["accuracy"] * decay["n_reads"]).sum() / decay["n_reads"].sum()
     assert pooled == pytest.approx(whole["accuracy"])
+
+
+def test_a_ball_centroid_moves_by_fractions_of_a_pixel_and_is_nan_out_of_view():
+    from memarena.reference.mechanism import ball_centroids
+
+    frames = np.full((6, 16, 16, 3), (200, 120, 80), np.uint8)  # wood
+    frames[:, 12, 12] = (230, 30, 30)  # a static red mark, in view in every frame: not the ball
+    frames[1, 4, 4:6] = (230, 30, 30)  # the ball, 2 px wide: centroid x = 4.5
+    frames[2, 4, 6] = (230, 30, 30)
+    cent = ball_centroids(frames)
+    assert np.isnan(cent[0]).all()
+    np.testing.assert_allclose(cent[1], [4.5, 4.0])
+    np.testing.assert_allclose(cent[2], [6.0, 4.0])
+
+
+def test_the_launch_velocity_is_in_two_true_positions_but_not_resolved_by_a_decisions_pixels():
+    """InterceptMedium on the shipped held-out episodes: two true positions a decision (8 steps) apart
+    fix the launch velocity within its 0.03 m/s tolerance; the ball's 64x64 pixels, ~2 px moving
+    ~1 px per step, do not. The stored table is this measurement."""
+    import pandas as pd
+
+    from memarena.reference.mechanism import ball_reads
+
+    got = ball_reads(SHIPPED / "probe" / "mikasa")
+    at8 = got[got["steps_apart"] == 8].set_index("from")
+    assert at8.loc["positions", "accuracy"] == 1.0 and at8.loc["positions", "episodes"] == 6
+    assert at8.loc["pixels", "rmse"] > 0.03 > at8.loc["positions", "rmse"]
+    stored = pd.read_csv(SHIPPED.parents[1] / "results" / "comparison" / "ball_reads.csv")
+    pd.testing.assert_frame_equal(got.reset_index(drop=True), stored, check_exact=False, rtol=1e-9)

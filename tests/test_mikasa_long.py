@@ -153,6 +153,32 @@ def test_touch_executor_does_not_touch_the_cue_while_it_is_shown():
     assert "obj_to_goal_pos" not in view["state"] and not view["state"]["masks"]
 
 
+def test_the_recording_oracle_holds_still_until_the_answer_phase():
+    """Recordings must not carry the answer in the arm's pose: before the answer phase the oracle
+    (and so every ``oracle``/``noisy`` recording) does not move towards the target's announced position."""
+    from memarena.policies.actors.oracle_mikasa import MikasaOracle
+
+    from memarena.episode import ActionSpec
+
+    oracle = MikasaOracle(SUITES.get("mikasa-long"))
+    oracle.reset(EpisodeKey("mikasa-long", RC, 0, 0), "", ActionSpec(dim=7, low=-1.0, high=1.0, control_mode="pd_ee_delta_pose"))
+    p = _colours_privileged(step=70, cue=60, empty=100)
+    p["state"]["masks"] = {str(k): np.asarray([k == 2]) for k in range(3)}
+    p["oracle_info"] = np.asarray(2)
+    for step in (0, 30, 159):  # the cue, then the empty delay
+        p["elapsed_steps"] = step
+        assert not np.any(oracle.act(None, _frame(p))[0, :3])
+    p["elapsed_steps"] = 160  # the answer phase: over the target
+    assert np.linalg.norm(oracle.act(None, _frame(p))[0, :3]) > 0.1
+
+
+def _frame(privileged: dict):
+    from memarena.episode import Frame
+
+    return Frame(step=int(privileged["elapsed_steps"]), t=0.0, history_image=None, current_images={}, proprio=np.zeros(1),
+                 privileged=privileged)
+
+
 # ---- the real simulator ------------------------------------------------------------------------------
 
 

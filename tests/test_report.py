@@ -401,3 +401,43 @@ def test_report_carries_the_controlled_comparison_with_n_and_intervals(tmp_path)
     assert "(n=20)" in long_ and "(n=10)" not in long_
     assert "#### Retrieval's uniform picks and the cue" in long_ and "#### Probe accuracy by time since the cue ended" in long_
     assert (tmp_path / "rep" / "interfaces_long.png").stat().st_size > 0
+
+
+def _comparison_rows(cells: dict[tuple[str, str], tuple[int, int]]) -> pd.DataFrame:
+    """Run rows giving each (label, task) ``k`` successes of ``n`` (ceiling: reference, no checkpoint)."""
+    rows = []
+    for (label, task), (k, n) in cells.items():
+        for i in range(n):
+            rows.append({"task": task, "policy": "native" if label == "ceiling" else label, "actor": "reference",
+                         "checkpoint_sha256": "" if label == "ceiling" else "abc", "intervention": "none",
+                         "status": "ok", "success": i < k})
+    return pd.DataFrame(rows)
+
+
+def test_a_task_counts_only_where_the_floor_is_near_chance_and_the_ceiling_above_it():
+    from memarena.report import comparison
+
+    rows = _comparison_rows({("ceiling", "A"): (10, 10), ("current", "A"): (3, 10), ("native", "A"): (8, 10),
+                             ("ceiling", "B"): (20, 20), ("current", "B"): (12, 20), ("native", "B"): (20, 20),
+                             ("ceiling", "C"): (5, 10), ("current", "C"): (4, 10), ("native", "C"): (5, 10)})
+    probe = pd.DataFrame({"memory": ["native"] * 3, "task": ["A", "B", "C"], "intervention": ["none"] * 3,
+                          "accuracy": [0.9, 1.0, 0.0], "chance": [1 / 3, 1 / 3, 0.0], "n_episodes": [6] * 3,
+                          "rmse": [float("nan"), float("nan"), 0.1]})
+    checks = comparison.task_checks(comparison.comparison_table(rows, probe)).set_index("task")
+    assert checks["counts"].to_dict() == {"A": True, "B": False, "C": False}
+    assert not checks.loc["B", "needed"] and checks.loc["B", "feasible"]  # floor 60 [39, 78] lies above 33, under 100 [84, 100]
+    assert checks.loc["C", "needed"] and not checks.loc["C", "feasible"]  # continuous: no chance check; 5/10 vs 4/10
+    assert "lies above chance" in checks.loc["B", "why"] and "not above the floor" in checks.loc["C", "why"]
+    score = comparison.memory_score(comparison.comparison_table(rows, probe), checks.reset_index()).set_index("interface")
+    assert score.loc["native", ["successes", "n"]].tolist() == [8, 10]  # task A alone
+
+
+def test_intercept_is_left_out_of_the_stored_short_memory_score():
+    from memarena.report import comparison
+
+    table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_DIR))
+    checks = comparison.task_checks(table).set_index("task")
+    assert checks["counts"].to_dict() == {"InterceptMedium": False, "RememberColor3": True,
+                                          "RememberColor5": True, "RememberColor9": True}
+    text = comparison.checks_markdown(table)
+    assert "Memory score (success pooled over RememberColor3, RememberColor5, RememberColor9)" in text

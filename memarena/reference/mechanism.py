@@ -10,6 +10,11 @@
   (the probe's window ends one step after they return), when the arm moves and new frames of the
   cubes on the table enter every interface's history.
 
+* :func:`ball_reads`: InterceptMedium's latent, the ball's launch velocity, read from two frames
+  ``k`` steps apart: once from the ball's true positions, once from its pixel centroid in the 64x64
+  frames every interface gets. It says whether the velocity is in the frames at all, and at what
+  resolution.
+
 Cue spans come from the recorded env state: RememberColor and BunchOfColors show their cue on steps
 ``[0, cue)``; SeqOfColors shows colour ``j`` of ``L`` on ``[j d, (j + 1) d)`` with ``d = cue / L``
 (MIKASA's ``cue_step_duration_per_env``).
@@ -22,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from memarena.policies.learned import THUMB, downsample
 from memarena.reference.collect import episode_files, load_episode
 from memarena.reference.latents import latent_for
 from memarena.reference.train import cue_phases, cued, episode_frames, query_steps
@@ -115,6 +121,85 @@ def answer_reads(suite: str, memory: str, data: Path | list[Path], checkpoint: P
              "n_reads": sum(r.task == task for r in found), "episodes": len({r.episode for r in found if r.task == task})}
             for task in sorted({r.task for r in found})]
     return pd.DataFrame(rows, columns=["task", "memory", "accuracy", "n_reads", "episodes"])
+
+
+# the ball's colour in the history frames (MIKASA's red ball on the wooden table): red, not orange wood
+BALL_RED = (120, 70)  # R above, G and B below (uint8)
+
+
+
+def ball_centroids(history: np.ndarray) -> np.ndarray:
+    """(T, 2) pixel centroid (x, y) of the ball in each frame of ``history`` (T, H, W, 3), NaN where it
+    is out of view: red pixels (:data:`BALL_RED`) that are not red in most frames (the static red of
+    the scene), weighted by their redness, so the centroid moves by fractions of a pixel."""
+    h = np.asarray(history, np.float64)
+    r, g, b = h[..., 0], h[..., 1], h[..., 2]
+    red = (r > BALL_RED[0]) & (g < BALL_RED[1]) & (b < BALL_RED[1])
+    w = np.where(red & ~(red.mean(0) > 0.3), r - (g + b) / 2, 0.0)
+    ys, xs = np.mgrid[: h.shape[1], : h.shape[2]]
+    total = w.sum((1, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.stack([(w * xs).sum((1, 2)) / total, (w * ys).sum((1, 2)) / total], axis=1)
+    out[total <= 0] = np.nan
+    return out
+
+
+def ball_reads(data: Path | list[Path], steps_apart: tuple[int, ...] = (4, 8, 12, 16), start: int = 2,
+               tasks: list[str] | None = None) -> pd.DataFrame:
+    """How well two timestamped frames determine an Intercept task's launch velocity (the latent).
+
+    Per episode, the ball's displacement between the first step ``a >= start`` with the ball in view
+    (it drops onto the table in its first steps) and ``a + k``, divided by ``k`` steps, is mapped to
+    the latent by a linear fit (with intercept) on the *other* episodes (leave-one-out): ``from``
+    ``positions`` uses the ball's true world positions (``privileged``), ``pixels`` its centroid in
+    the history frames at the reader's 64x64 input (:func:`ball_centroids`). Per task and ``k``: ``rmse`` (m/s, L2),
+    ``accuracy`` (the share within the latent's tolerance), ``episodes``; ``ball_px`` (median pixels
+    of the ball in view) and ``px_per_step`` (median image speed) describe the frames."""
+    import json
+
+    per: dict[str, list[dict]] = {}
+    for f in episode_files(data, tasks):
+        ep = load_episode(f)
+        task = ep["meta"]["task"]
+        if not task.startswith("Intercept"):
+            continue
+        frames = np.stack([downsample(f, THUMB) for f in ep["history"]])  # what every interface gets
+        cent = ball_centroids(frames)
+        world = np.array([json.loads(str(p))["actors"]["ball"][:2] for p in ep["privileged"]], np.float64)
+        seen = ~np.isnan(cent[:, 0])
+        h = frames.astype(np.int64)
+        red = (h[..., 0] > BALL_RED[0]) & (h[..., 1] < BALL_RED[1]) & (h[..., 2] < BALL_RED[1])
+        px = (red & ~(red.mean(0) > 0.3)).sum((1, 2))
+        per.setdefault(task, []).append({"cent": cent, "world": world, "seen": seen, "latent": ep["latent"][0],
+                                         "px": px[seen], "speed": np.linalg.norm(np.diff(cent, axis=0), axis=1)})
+    rows = []
+    for task, eps in per.items():
+        spec = latent_for(task)
+        ball_px = float(np.median(np.concatenate([e["px"] for e in eps])))
+        px_per_step = float(np.nanmedian(np.concatenate([e["speed"] for e in eps])))
+        for k in steps_apart:
+            for source in ("positions", "pixels"):
+                xs, ys = [], []
+                for e in eps:
+                    first = np.nonzero(e["seen"] & (np.arange(len(e["seen"])) >= start))[0]
+                    a = int(first[0]) if len(first) else -1
+                    if a < 0 or a + k >= len(e["seen"]) or not e["seen"][a + k]:
+                        continue
+                    track = e["world"] if source == "positions" else e["cent"]
+                    xs.append((track[a + k] - track[a]) / k)
+                    ys.append(np.asarray(e["latent"], np.float64))
+                err = []
+                for i in range(len(xs)):
+                    x, y = np.delete(np.asarray(xs), i, 0), np.delete(np.asarray(ys), i, 0)
+                    design = np.c_[x, np.ones(len(x))]
+                    coef, *_ = np.linalg.lstsq(design, y, rcond=None)
+                    err.append(float(np.linalg.norm(np.r_[xs[i], 1.0] @ coef - ys[i])))
+                err_a = np.asarray(err)
+                rows.append({"task": task, "steps_apart": k, "from": source,
+                             "rmse": float(np.sqrt(np.mean(err_a ** 2))) if len(err) else float("nan"),
+                             "accuracy": float(np.mean(err_a <= spec.tolerance)) if len(err) else float("nan"),
+                             "episodes": len(err), "ball_px": ball_px, "px_per_step": px_per_step})
+    return pd.DataFrame(rows, columns=["task", "steps_apart", "from", "rmse", "accuracy", "episodes", "ball_px", "px_per_step"])
 
 
 def measure(data: Path | list[Path], suite: str, interfaces: tuple[str, ...]) -> dict[str, pd.DataFrame]:

@@ -14,6 +14,10 @@ probed). Rows are labelled:
 * the interface name (``native``, ``retrieval``, ``compression``, ``recurrent``, ``symbolic-gt``) for
   ``--actor reference`` with its checkpoint; ``current`` is the current-frame floor.
 
+:func:`task_checks` applies the comparison's rule to each task (it counts where the current-frame
+floor is near chance and the true-latent ceiling above the floor) and :func:`memory_score` pools
+success over the tasks that count; :func:`checks_markdown` renders both under the table.
+
 The stored form lives under ``results/comparison/``: ``runs.csv`` (the run rows' key columns) and
 ``probe.csv`` (probe rows), written by :func:`memarena.reference.comparison.store`; :func:`load_stored`
 reads them back, :func:`to_markdown` renders the table the report embeds. The long-horizon
@@ -52,7 +56,8 @@ STORED = {"mikasa": Stored("MIKASA-Robo short tasks (`mikasa`)", COMPARISON_DIR,
 # mechanism measurements stored beside a comparison (file -> heading), rendered under its table
 MECHANISMS = {"retrieval_coverage.csv": "Retrieval's uniform picks and the cue",
               "probe_decay.csv": "Probe accuracy by time since the cue ended",
-              "answer_reads.csv": "Read accuracy at the decisions after the cubes are back"}
+              "answer_reads.csv": "Read accuracy at the decisions after the cubes are back",
+              "ball_reads.csv": "InterceptMedium: the launch velocity from two frames k steps apart"}
 
 ORDER = ("oracle", "ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "symbolic", "current")
 RUN_COLUMNS = ("run_id", "suite", "task", "episode_index", "seed", "policy", "actor", "checkpoint_sha256", "intervention",
@@ -98,12 +103,14 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
         p = probe.copy()
         p["task"] = p["task"].map(_short)
         p["intervention"] = p["intervention"].fillna("none")
+        if "rmse" not in p:
+            p["rmse"] = float("nan")
         for name, col in (("none", "probe_accuracy"), ("mask:cue", "probe_mask_cue"), ("mask:delay", "probe_mask_delay")):
             sel = p[p["intervention"] == name].rename(columns={"memory": "interface", "accuracy": col})
-            cols = ["interface", "task", col] + (["chance", "n_episodes"] if name == "none" else [])
-            sel = sel[cols].rename(columns={"chance": "probe_chance", "n_episodes": "probe_n"})
+            cols = ["interface", "task", col] + (["chance", "n_episodes", "rmse"] if name == "none" else [])
+            sel = sel[cols].rename(columns={"chance": "probe_chance", "n_episodes": "probe_n", "rmse": "probe_rmse"})
             table = table.merge(sel, on=["interface", "task"], how="outer")
-    for col in ("probe_accuracy", "probe_chance", "probe_n", "probe_mask_cue", "probe_mask_delay"):
+    for col in ("probe_accuracy", "probe_chance", "probe_n", "probe_rmse", "probe_mask_cue", "probe_mask_delay"):
         if col not in table:
             table[col] = float("nan")
     # per-interface mean over tasks (success pooled over episodes, probe averaged over tasks)
@@ -126,6 +133,85 @@ def _pct(x) -> str:
     return "–" if pd.isna(x) else f"{100 * x:.0f}"
 
 
+def _cell(r) -> str:
+    """``success% [lo, hi] (n=..)`` of one table row."""
+    return f"{_pct(r['success'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}] (n={int(r['n'])})"
+
+
+FLOOR, CEILING = "current", "ceiling"  # the rows that decide whether a task counts (see task_checks)
+
+
+def task_checks(table: pd.DataFrame) -> pd.DataFrame:
+    """Which tasks count for the memory score: those where memory is needed and the executor can succeed.
+
+    * **needed**: the current-frame floor's Wilson 95% interval reaches down to the latent's chance
+      rate (``ci_low <= chance``; the probe's ``chance``). A continuous latent has no chance rate of
+      success, and this check is not made for it.
+    * **feasible**: the true-latent ceiling's interval lies wholly above the floor's
+      (ceiling ``ci_low`` > floor ``ci_high``): knowing the latent must raise the executor's success.
+
+    One row per task with both a floor and a ceiling row: task, chance, floor, ceiling (the table's
+    rows), needed, feasible, counts and ``why`` (the failed checks, in words; empty when it counts).
+    """
+    per = table[table["task"] != "mean"]
+    out = []
+    for task in dict.fromkeys(per["task"]):
+        t = per[per["task"] == task].set_index("interface")
+        if FLOOR not in t.index or CEILING not in t.index or not t.loc[FLOOR, "n"] or not t.loc[CEILING, "n"]:
+            continue
+        floor, ceiling = t.loc[FLOOR], t.loc[CEILING]
+        categorical = "probe_rmse" not in t or t["probe_rmse"].isna().all()
+        chance = t["probe_chance"].dropna().iloc[0] if categorical and t["probe_chance"].notna().any() else float("nan")
+        needed = bool(pd.isna(chance) or floor["ci_low"] <= chance)
+        feasible = bool(ceiling["ci_low"] > floor["ci_high"])
+        why = []
+        if not needed:
+            why.append(f"the current-frame floor {_cell(floor)} lies above chance ({_pct(chance)}): "
+                       "part of the task is solved without memory")
+        if not feasible:
+            why.append(f"the true-latent ceiling {_cell(ceiling)} is not above the floor {_cell(floor)}: "
+                       "at this n, knowing the latent does not measurably raise the executor's success")
+        out.append({"task": task, "chance": chance, "floor": _cell(floor), "ceiling": _cell(ceiling),
+                    "needed": needed, "feasible": feasible, "counts": needed and feasible, "why": "; ".join(why)})
+    return pd.DataFrame(out, columns=["task", "chance", "floor", "ceiling", "needed", "feasible", "counts", "why"])
+
+
+def memory_score(table: pd.DataFrame, checks: pd.DataFrame) -> pd.DataFrame:
+    """Per interface, success pooled over the tasks that count (:func:`task_checks`) with its Wilson
+    interval, and the probe accuracy averaged over them: columns interface, n, successes, success,
+    ci_low, ci_high, probe_accuracy (empty when no task counts)."""
+    counted = set(checks.loc[checks["counts"], "task"]) if len(checks) else set()
+    per = table[table["task"].isin(counted)]
+    out = []
+    for iface, g in per.groupby("interface", sort=False):
+        k, n = int(g["successes"].fillna(0).sum()), int(g["n"].fillna(0).sum())
+        lo, hi = wilson_interval(k, n)
+        out.append({"interface": iface, "n": n, "successes": k, "success": k / n if n else float("nan"),
+                    "ci_low": lo, "ci_high": hi, "probe_accuracy": g["probe_accuracy"].mean()})
+    return pd.DataFrame(out, columns=["interface", "n", "successes", "success", "ci_low", "ci_high", "probe_accuracy"])
+
+
+def checks_markdown(table: pd.DataFrame) -> str:
+    """The tasks-that-count table and the memory score over them (empty without floor and ceiling rows)."""
+    checks = task_checks(table)
+    if checks.empty:
+        return ""
+    lines = ["| task | chance | floor (current) | ceiling (true latent) | counts | why not |", "|---|---|---|---|---|---|"]
+    for r in checks.itertuples():
+        lines.append(f"| {r.task} | {_pct(r.chance)} | {r.floor} | {r.ceiling} | {'yes' if r.counts else 'no'} | {r.why} |")
+    lines += ["", "A task counts where memory is needed (the floor's Wilson interval reaches down to chance) and the "
+              "executor can succeed (the ceiling's interval lies above the floor's)."]
+    score = memory_score(table, checks)
+    counted = ", ".join(checks.loc[checks["counts"], "task"])
+    if score.empty:
+        lines += ["", "No task counts, so there is no memory score."]
+        return "\n".join(lines)
+    lines += ["", f"Memory score (success pooled over {counted}):", "", "| interface | success | probe |", "|---|---|---|"]
+    for r in score.to_dict("records"):
+        lines.append(f"| {r['interface']} | {_cell(r) if r['n'] else '–'} | {_pct(r['probe_accuracy'])} |")
+    return "\n".join(lines)
+
+
 def to_markdown(table: pd.DataFrame) -> str:
     """Interfaces as rows, tasks as columns: ``success% [lo, hi] (n) · probe%`` per cell."""
     tasks = [t for t in dict.fromkeys(table["task"]) if t != "mean"] + ["mean"]
@@ -138,7 +224,7 @@ def to_markdown(table: pd.DataFrame) -> str:
                 cells.append("")
                 continue
             r = r.iloc[0]
-            s = "–" if pd.isna(r["n"]) or not r["n"] else f"{_pct(r['success'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}] (n={int(r['n'])})"
+            s = "–" if pd.isna(r["n"]) or not r["n"] else _cell(r)
             probe = "" if pd.isna(r["probe_accuracy"]) else f" · probe {_pct(r['probe_accuracy'])}"
             cells.append(s + probe)
         lines.append(f"| {iface} | " + " | ".join(cells) + " |")

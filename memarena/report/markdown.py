@@ -98,9 +98,11 @@ def summary_markdown(rows: pd.DataFrame) -> str:
 
 
 def frame_markdown(df: pd.DataFrame) -> str:
-    """A plain Markdown table of ``df`` (floats to two decimals)."""
+    """A plain Markdown table of ``df`` (floats to two decimals; below 0.1, two significant digits)."""
     def cell(v) -> str:
-        return f"{v:.2f}" if isinstance(v, float) else str(v)
+        if not isinstance(v, float):
+            return str(v)
+        return f"{v:.2g}" if 0 < abs(v) < 0.1 else f"{v:.2f}"
 
     lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
@@ -123,6 +125,9 @@ def comparison_markdown(rows: pd.DataFrame) -> str:
             runs = ", ".join(sorted(stored["run_id"].unique()))
             table = comparison.comparison_table(stored, probe)
             section.append(f"\n### Stored runs (`results/{store.name}/`, runs {runs})\n\n" + comparison.to_markdown(table) + "\n")
+            checks = comparison.checks_markdown(table)
+            if checks:
+                section.append("\n#### Which tasks count\n\n" + checks + "\n")
             masked = comparison.interventions_markdown(table)
             if masked:
                 section.append("\n#### Probes under history interventions\n\n" + masked + "\n")

@@ -8,10 +8,11 @@ task's step limit, so a memory policy below it failed at remembering or at contr
 Families:
 - touch (RememberColor/Shape/ShapeAndColor, FindImposter*): hover over the target object (the env's
   ``obj_to_goal_pos``), then hold still; success needs the TCP within 5 cm and a static arm. Until the
-  answer phase (cue + empty steps) it moves over the target's announced position (``initial_poses``)
-  where the env lets it (short ids freeze all actions during the cue/empty phases), never to the cue
-  itself: the env also scores a touch of the cue while it is shown, which on the ``-Long`` ids would
-  end the episode before any memory is needed.
+  answer phase (cue + empty steps) it holds still, as the reference executor does: the short ids
+  freeze all actions then anyway, but the ``-Long`` ids do not, and there a move over the target's
+  announced position would put the answer into the arm's pose (recordings made with it let a
+  current-frame reader read the colour during the delay), and a move to the cue would end the
+  episode, because the env also scores a touch of the cue while it is shown.
 - intercept (InterceptMedium; InterceptSlow/Fast see below): wait low beside the rolling ball's path, ride alongside at
   its speed and push it gently sideways until its velocity points into the goal; ``success`` is the
   ball centre inside the goal disc at any step. The ball bounces almost elastically off the gripper,
@@ -162,7 +163,9 @@ class MikasaOracle(ActorBase):
     def _touch_target(p: dict, tcp: np.ndarray) -> np.ndarray | None:
         state = p.get("state", {})
         start = answer_step(state)
-        if "obj_to_goal_pos" in state and int(p.get("elapsed_steps", start)) >= start:
+        if int(p.get("elapsed_steps", start)) < start:
+            return None  # hold still through the cue and the delay
+        if "obj_to_goal_pos" in state:
             target = tcp[:3] + np.asarray(state["obj_to_goal_pos"], np.float64)
             if target[2] < 0.5:  # hidden objects sit at z = 1000
                 return target
