@@ -22,6 +22,7 @@ Cue spans come from the recorded env state: RememberColor and BunchOfColors show
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -125,17 +126,24 @@ def answer_reads(suite: str, memory: str, data: Path | list[Path], checkpoint: P
 
 # the ball's colour in the history frames (MIKASA's red ball on the wooden table): red, not orange wood
 BALL_RED = (120, 70)  # R above, G and B below (uint8)
+STATIC_SHARE = 0.3  # a pixel red in more than this share of an episode's frames is the scene's, not the ball's
 
+
+def ball_pixels(history: np.ndarray) -> np.ndarray:
+    """(T, H, W) bool: the ball's pixels in each frame of ``history`` (T, H, W, 3), red
+    (:data:`BALL_RED`) and not red in most frames (the static red of the scene)."""
+    h = np.asarray(history)
+    red = (h[..., 0] > BALL_RED[0]) & (h[..., 1] < BALL_RED[1]) & (h[..., 2] < BALL_RED[1])
+    return red & ~(red.mean(0) > STATIC_SHARE)
 
 
 def ball_centroids(history: np.ndarray) -> np.ndarray:
     """(T, 2) pixel centroid (x, y) of the ball in each frame of ``history`` (T, H, W, 3), NaN where it
-    is out of view: red pixels (:data:`BALL_RED`) that are not red in most frames (the static red of
-    the scene), weighted by their redness, so the centroid moves by fractions of a pixel."""
+    is out of view: its pixels (:func:`ball_pixels`) weighted by their redness, so the centroid moves
+    by fractions of a pixel."""
     h = np.asarray(history, np.float64)
     r, g, b = h[..., 0], h[..., 1], h[..., 2]
-    red = (r > BALL_RED[0]) & (g < BALL_RED[1]) & (b < BALL_RED[1])
-    w = np.where(red & ~(red.mean(0) > 0.3), r - (g + b) / 2, 0.0)
+    w = np.where(ball_pixels(history), r - (g + b) / 2, 0.0)
     ys, xs = np.mgrid[: h.shape[1], : h.shape[2]]
     total = w.sum((1, 2))
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -155,21 +163,17 @@ def ball_reads(data: Path | list[Path], steps_apart: tuple[int, ...] = (4, 8, 12
     the history frames at the reader's 64x64 input (:func:`ball_centroids`). Per task and ``k``: ``rmse`` (m/s, L2),
     ``accuracy`` (the share within the latent's tolerance), ``episodes``; ``ball_px`` (median pixels
     of the ball in view) and ``px_per_step`` (median image speed) describe the frames."""
-    import json
-
     per: dict[str, list[dict]] = {}
     for f in episode_files(data, tasks):
         ep = load_episode(f)
         task = ep["meta"]["task"]
         if not task.startswith("Intercept"):
             continue
-        frames = np.stack([downsample(f, THUMB) for f in ep["history"]])  # what every interface gets
+        frames = np.stack([downsample(image, THUMB) for image in ep["history"]])  # what every interface gets
         cent = ball_centroids(frames)
         world = np.array([json.loads(str(p))["actors"]["ball"][:2] for p in ep["privileged"]], np.float64)
         seen = ~np.isnan(cent[:, 0])
-        h = frames.astype(np.int64)
-        red = (h[..., 0] > BALL_RED[0]) & (h[..., 1] < BALL_RED[1]) & (h[..., 2] < BALL_RED[1])
-        px = (red & ~(red.mean(0) > 0.3)).sum((1, 2))
+        px = ball_pixels(frames).sum((1, 2))
         per.setdefault(task, []).append({"cent": cent, "world": world, "seen": seen, "latent": ep["latent"][0],
                                          "px": px[seen], "speed": np.linalg.norm(np.diff(cent, axis=0), axis=1)})
     rows = []

@@ -77,6 +77,17 @@ def _short(task: str) -> str:
     return task.replace("-VLA-v0", "")
 
 
+def _rate(k: int, n: int) -> dict:
+    """``k`` successes of ``n`` episodes: n, successes, success and its Wilson 95% interval."""
+    lo, hi = wilson_interval(k, n)
+    return {"n": n, "successes": k, "success": k / n if n else float("nan"), "ci_low": lo, "ci_high": hi}
+
+
+def _pooled(g: pd.DataFrame) -> dict:
+    """:func:`_rate` of the episodes pooled over the table rows ``g``."""
+    return _rate(int(g["successes"].fillna(0).sum()), int(g["n"].fillna(0).sum()))
+
+
 def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> pd.DataFrame:
     """One row per (interface, task) plus a ``mean`` task per interface.
 
@@ -94,10 +105,7 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
     ok["interface"] = ok.apply(label, axis=1)
     out = []
     for (iface, task), g in ok.groupby(["interface", "task"]):
-        k, n = int(g["success"].astype(bool).sum()), len(g)
-        lo, hi = wilson_interval(k, n)
-        out.append({"interface": iface, "task": _short(task), "n": n, "successes": k, "success": k / n if n else float("nan"),
-                    "ci_low": lo, "ci_high": hi})
+        out.append({"interface": iface, "task": _short(task), **_rate(int(g["success"].astype(bool).sum()), len(g))})
     table = pd.DataFrame(out, columns=["interface", "task", "n", "successes", "success", "ci_low", "ci_high"])
     if probe is not None and len(probe):
         p = probe.copy()
@@ -116,10 +124,7 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
     # per-interface mean over tasks (success pooled over episodes, probe averaged over tasks)
     means = []
     for iface, g in table.groupby("interface"):
-        k, n = int(g["successes"].fillna(0).sum()), int(g["n"].fillna(0).sum())
-        lo, hi = wilson_interval(k, n)
-        means.append({"interface": iface, "task": "mean", "n": n, "successes": k, "success": k / n if n else float("nan"),
-                      "ci_low": lo, "ci_high": hi, "probe_accuracy": g["probe_accuracy"].mean(),
+        means.append({"interface": iface, "task": "mean", **_pooled(g), "probe_accuracy": g["probe_accuracy"].mean(),
                       "probe_chance": g["probe_chance"].mean(), "probe_n": g["probe_n"].sum(min_count=1),
                       "probe_mask_cue": g["probe_mask_cue"].mean(), "probe_mask_delay": g["probe_mask_delay"].mean()})
     table = pd.concat([table, pd.DataFrame(means)], ignore_index=True)
@@ -160,7 +165,7 @@ def task_checks(table: pd.DataFrame) -> pd.DataFrame:
         if FLOOR not in t.index or CEILING not in t.index or not t.loc[FLOOR, "n"] or not t.loc[CEILING, "n"]:
             continue
         floor, ceiling = t.loc[FLOOR], t.loc[CEILING]
-        categorical = "probe_rmse" not in t or t["probe_rmse"].isna().all()
+        categorical = t["probe_rmse"].isna().all()  # a continuous latent's probe reports an rmse
         chance = t["probe_chance"].dropna().iloc[0] if categorical and t["probe_chance"].notna().any() else float("nan")
         needed = bool(pd.isna(chance) or floor["ci_low"] <= chance)
         feasible = bool(ceiling["ci_low"] > floor["ci_high"])
@@ -184,10 +189,7 @@ def memory_score(table: pd.DataFrame, checks: pd.DataFrame) -> pd.DataFrame:
     per = table[table["task"].isin(counted)]
     out = []
     for iface, g in per.groupby("interface", sort=False):
-        k, n = int(g["successes"].fillna(0).sum()), int(g["n"].fillna(0).sum())
-        lo, hi = wilson_interval(k, n)
-        out.append({"interface": iface, "n": n, "successes": k, "success": k / n if n else float("nan"),
-                    "ci_low": lo, "ci_high": hi, "probe_accuracy": g["probe_accuracy"].mean()})
+        out.append({"interface": iface, **_pooled(g), "probe_accuracy": g["probe_accuracy"].mean()})
     return pd.DataFrame(out, columns=["interface", "n", "successes", "success", "ci_low", "ci_high", "probe_accuracy"])
 
 
