@@ -32,6 +32,9 @@ class Actor(Protocol):
       decision (its frame and the context's ``current`` images) and between decisions (``follow``),
       so the adapter renders nothing else (:mod:`memarena.demand`). Without it the actor is handed
       every camera at each decision.
+    * ``episode_info() -> dict``: what the actor did in the episode just run, stored in the row's
+      ``info`` under ``"actor"`` (JSON-serialisable; the reference actor counts its answer-phase reads
+      and how often the answer changed between them).
 
     An actor class may also define ``option_defaults(suite, policy, actor_options) -> dict`` with keys
     ``"memory_options"`` and ``"actor_options"``: options the run gets where the user gave none of

@@ -54,7 +54,16 @@ def test_every_interface_gives_the_golden_rows(tmp_path):
         got += [{c: _plain(r[c]) for c in COLUMNS} for r in rows.to_dict("records")]
     assert [(r["run_id"], r["episode_id"]) for r in got] == [(r["run_id"], r["episode_id"]) for r in GOLDEN["rows"]]
     for mine, gold in zip(got, GOLDEN["rows"]):
-        assert mine == gold, {c: (mine[c], gold[c]) for c in COLUMNS if mine[c] != gold[c]}
+        # the env's info is the golden one; the actor's record of its answers came later, beside it
+        info = json.loads(mine["info"])
+        acted = info.pop("actor", None)
+        assert info == json.loads(gold["info"])
+        mine, gold = ({c: v for c, v in r.items() if c != "info"} for r in (mine, gold))
+        assert mine == gold, {c: (mine[c], gold[c]) for c in mine if mine[c] != gold[c]}
+        if mine["actor"] == "reference" and mine["episode_id"].startswith("RememberColor"):
+            assert acted["answer_reads"] >= 1 and acted["answer_changes"] >= 0
+        else:  # the oracle reads no answer; Intercept's latent is continuous
+            assert acted is None
 
 
 def test_recorded_training_episodes_are_the_golden_arrays(tmp_path):

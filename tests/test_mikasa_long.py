@@ -214,6 +214,12 @@ def test_the_executor_ceiling_solves_each_long_family(tmp_path):
     summary = run(RunConfig(suite="mikasa-long", policy="symbolic-gt", actor="reference", actor_options={"latent": "true"},
                             tasks=(RC, SEQ, BUNCH), episodes=1, workers=1, output=tmp_path, run_name="ceiling"))
     assert summary.counted == 3 and summary.successes == 3
+    # each row records the executor's answers: read at every answer-phase decision, never changed
+    from memarena.run.results import load_runs
+
+    for info in load_runs([summary.run_dir]).rows["info"]:
+        acted = json.loads(info)["actor"]
+        assert acted["answer_reads"] > 0 and acted["answer_changes"] == 0
 
 
 @sim

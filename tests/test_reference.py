@@ -80,6 +80,33 @@ def test_touch_executor_follows_the_predicted_latent_not_the_true_one():
     assert action_true[1] < -0.5
 
 
+def test_the_actor_counts_the_answers_it_acts_on_in_the_answer_phase_and_each_change():
+    """The row records how the answer was reached. The answer phase begins at step 5 (cue + empty
+    steps) here: the read of the decision at step 3, in force when it begins, is the first answer;
+    each later decision's read is another, and one that differs from the answer before is a change."""
+    actor = _actor(TASK)  # latent="true": the read is the frame's oracle_info
+
+    def frame(step: int, k: int) -> Frame:
+        p = _touch_privileged(true_k=k)
+        p["elapsed_steps"] = step
+        return Frame(step=step, t=0.0, history_image=None, privileged=p)
+
+    actor.act(None, frame(0, 0))  # before the answer phase: not an answer
+    actor.act(None, frame(3, 1))
+    actor.follow(frame(4, 1))
+    assert actor.episode_info() == {"answer_reads": 0, "answer_changes": 0}
+    actor.follow(frame(5, 1))  # the phase begins between decisions: the read of step 3 is in force
+    actor.follow(frame(6, 1))
+    assert actor.episode_info() == {"answer_reads": 1, "answer_changes": 0}
+    for step, k in ((8, 0), (11, 0), (14, 2), (17, 2)):
+        actor.act(None, frame(step, k))
+        actor.follow(frame(step + 1, k))
+    assert actor.episode_info() == {"answer_reads": 5, "answer_changes": 2}
+    actor.reset(EpisodeKey("mikasa", TASK, 1, 2), "", ActionSpec(7, "pd_ee_delta_pose"))
+    assert actor.episode_info() == {"answer_reads": 0, "answer_changes": 0}
+    assert _actor("InterceptMedium-VLA-v0").episode_info() == {}  # a continuous latent has no answer to change
+
+
 def test_touch_executor_is_blind_to_every_answer_key():
     base = _actor(TASK).executor.act(_touch_privileged(true_k=0), np.asarray(1))
     for true_k in (1, 2):

@@ -432,6 +432,48 @@ def test_a_task_counts_only_where_the_floor_is_near_chance_and_the_ceiling_above
     assert score.loc["native", ["successes", "n"]].tolist() == [8, 10]  # task A alone
 
 
+def test_where_the_rows_record_answers_a_task_is_scored_on_first_answers_so_retries_do_not_count():
+    """A floor that succeeds by trying cubes in turn: 16/20 successes, 5 of them on its first answer.
+    Scored on success the task would not count (floor far above chance); on first answers it does,
+    and the memory score pools first-answer successes."""
+    from memarena.report import comparison
+
+    rows = _comparison_rows({("ceiling", "L"): (20, 20), ("current", "L"): (16, 20), ("native", "L"): (18, 20)})
+    changes = {"ceiling": [0] * 20, "current": [0] * 5 + [1] * 11 + [2] * 4, "native": [0] * 17 + [1] * 3}
+    rows["answer_changes"] = [c for label in ("ceiling", "current", "native") for c in changes[label]]
+    probe = pd.DataFrame({"memory": ["native"], "task": ["L"], "intervention": ["none"], "accuracy": [1.0],
+                          "chance": [1 / 3], "n_episodes": [6], "rmse": [float("nan")]})
+    table = comparison.comparison_table(rows, probe)
+    cell = table[(table["interface"] == "native") & (table["task"] == "L")].iloc[0]
+    assert (cell["successes"], cell["first_successes"]) == (18, 17)  # success on its first answer: 17 of 18
+    checks = comparison.task_checks(table).set_index("task")
+    assert checks.loc["L", "score"] == "first answer" and checks.loc["L", "counts"]
+    assert checks.loc["L", "floor"] == "25 [11, 47] (n=20)"  # 5/20, not 16/20
+    score = comparison.memory_score(table, checks.reset_index()).set_index("interface")
+    assert score.loc["native", ["successes", "n"]].tolist() == [17, 20]
+    assert score.loc["current", ["successes", "n"]].tolist() == [5, 20]
+    # without the answers (rows from before they were recorded) the same task is scored on success
+    plain = comparison.task_checks(comparison.comparison_table(rows.drop(columns="answer_changes"), probe)).set_index("task")
+    assert plain.loc["L", "score"] == "success" and not plain.loc["L", "counts"]
+
+
+def test_the_stored_long_comparison_counts_rememberColor3_long_on_first_answers():
+    """On RememberColor3-Long the floor's successes are mostly retries (a wrong touch does not end the
+    episode): scored on first answers it is near chance, so the task counts and gets a memory score."""
+    from memarena.report import comparison
+
+    rows, probe = comparison.load_stored(comparison.COMPARISON_LONG_DIR)
+    assert rows["answer_changes"].notna().all()  # every reader's rows record their answers
+    table = comparison.comparison_table(rows, probe)
+    per = table[table["task"] == "RememberColor3-Long"].set_index("interface")
+    assert (per["first_successes"] <= per["successes"]).all()
+    assert per.loc["ceiling", "first_successes"] == per.loc["ceiling", "successes"]  # the true latent never changes
+    assert per.loc["current", "first_successes"] < per.loc["current", "successes"]
+    checks = comparison.task_checks(table).set_index("task")
+    assert checks.loc["RememberColor3-Long", "score"] == "first answer" and checks.loc["RememberColor3-Long", "counts"]
+    assert "Memory score (first-answer success pooled over RememberColor3-Long)" in comparison.checks_markdown(table)
+
+
 def test_intercept_is_left_out_of_the_stored_short_memory_score():
     from memarena.report import comparison
 

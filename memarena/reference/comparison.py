@@ -6,6 +6,7 @@ is :mod:`memarena.report.comparison`'s.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pandas as pd
@@ -16,10 +17,21 @@ from memarena.report.comparison import COMPARISON_DIR, RUN_COLUMNS
 from memarena.run.runner import RunConfig, run
 
 
+def answer_changes(info: str) -> float:
+    """How often the reference actor's answer changed in the answer phase (the row's ``info``, under
+    ``"actor"``; :meth:`ReferenceActor.episode_info`); NaN where the row does not say."""
+    try:
+        value = (json.loads(info or "{}").get("actor") or {}).get("answer_changes")
+    except (TypeError, ValueError, AttributeError):
+        return float("nan")
+    return float("nan") if value is None else float(value)
+
+
 def store(rows: pd.DataFrame, probe: pd.DataFrame, directory: Path = COMPARISON_DIR) -> None:
     """Writes the stored form the report reads (:mod:`memarena.report.comparison`)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
+    rows = rows.assign(answer_changes=rows["info"].map(answer_changes)) if "info" in rows else rows
     cols = [c for c in RUN_COLUMNS if c in rows.columns]
     rows[cols].sort_values(["policy", "actor", "task", "episode_index"]).to_csv(directory / "runs.csv", index=False)
     probe.to_csv(directory / "probe.csv", index=False)

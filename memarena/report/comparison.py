@@ -16,7 +16,11 @@ probed). Rows are labelled:
 
 :func:`task_checks` applies the comparison's rule to each task (it counts where the current-frame
 floor is near chance and the true-latent ceiling above the floor) and :func:`memory_score` pools
-success over the tasks that count; :func:`checks_markdown` renders both under the table.
+each counted task's score over the tasks that count; :func:`checks_markdown` renders both under the
+table. A task's score is **first-answer success** (the episode succeeded and the executor never
+changed its answer in the answer phase: the rows' ``answer_changes``, from the reference actor's
+``episode_info``) where every reader's rows record their answers, else success. The ``-Long`` ids
+need it: a wrong touch does not end their episodes, so success also counts retries.
 
 The stored form lives under ``results/comparison/``: ``runs.csv`` (the run rows' key columns) and
 ``probe.csv`` (probe rows), written by :func:`memarena.reference.comparison.store`; :func:`load_stored`
@@ -61,7 +65,7 @@ MECHANISMS = {"retrieval_coverage.csv": "Retrieval's uniform picks and the cue",
 
 ORDER = ("oracle", "ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "symbolic", "current")
 RUN_COLUMNS = ("run_id", "suite", "task", "episode_index", "seed", "policy", "actor", "checkpoint_sha256", "intervention",
-               "status", "success", "steps", "termination_reason", "memory_config_hash", "protocol_hash")
+               "status", "success", "steps", "termination_reason", "memory_config_hash", "protocol_hash", "answer_changes")
 
 
 def label(row: pd.Series) -> str:
@@ -83,9 +87,23 @@ def _rate(k: int, n: int) -> dict:
     return {"n": n, "successes": k, "success": k / n if n else float("nan"), "ci_low": lo, "ci_high": hi}
 
 
-def _pooled(g: pd.DataFrame) -> dict:
-    """:func:`_rate` of the episodes pooled over the table rows ``g``."""
-    return _rate(int(g["successes"].fillna(0).sum()), int(g["n"].fillna(0).sum()))
+def _pooled(g: pd.DataFrame, prefix: str = "") -> dict:
+    """:func:`_rate` of the episodes pooled over the table rows ``g`` (``prefix="first_"``: of their
+    first-answer successes), keyed without the prefix."""
+    return _rate(int(g[f"{prefix}successes"].fillna(0).sum()), int(g[f"{prefix}n"].fillna(0).sum()))
+
+
+FIRST = ("first_n", "first_successes", "first_success", "first_ci_low", "first_ci_high")
+
+
+def _first_answer(g: pd.DataFrame) -> dict:
+    """First-answer success of the episodes ``g``: success with no change of the actor's answer in the
+    answer phase (``answer_changes == 0``), so a retry after a wrong answer does not count. Only where
+    every episode records its answers; NaN otherwise."""
+    changes = pd.to_numeric(g["answer_changes"], errors="coerce") if "answer_changes" in g else pd.Series(float("nan"), g.index)
+    if g.empty or changes.isna().any():
+        return dict.fromkeys(FIRST, float("nan"))
+    return {f"first_{k}": v for k, v in _rate(int((g["success"].astype(bool) & (changes == 0)).sum()), len(g)).items()}
 
 
 def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> pd.DataFrame:
@@ -97,16 +115,19 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
     ``n_episodes`` (``intervention == "none"`` gives ``probe_accuracy``; ``mask:cue`` and ``mask:delay``
     give ``probe_mask_cue`` / ``probe_mask_delay``).
 
-    Columns: interface, task, n, successes, success, ci_low, ci_high, probe_accuracy, probe_chance,
-    probe_n, probe_mask_cue, probe_mask_delay.
+    Columns: interface, task, n, successes, success, ci_low, ci_high, first_n, first_successes,
+    first_success, first_ci_low, first_ci_high (first-answer success, :func:`_first_answer`; NaN where
+    the rows do not record the actor's answers), probe_accuracy, probe_chance, probe_n, probe_mask_cue,
+    probe_mask_delay.
     """
     ok = rows[rows["status"] == "ok"].copy() if "status" in rows else rows.copy()
     ok = ok[ok["intervention"].fillna("none") == "none"] if "intervention" in ok else ok
     ok["interface"] = ok.apply(label, axis=1)
     out = []
     for (iface, task), g in ok.groupby(["interface", "task"]):
-        out.append({"interface": iface, "task": _short(task), **_rate(int(g["success"].astype(bool).sum()), len(g))})
-    table = pd.DataFrame(out, columns=["interface", "task", "n", "successes", "success", "ci_low", "ci_high"])
+        out.append({"interface": iface, "task": _short(task), **_rate(int(g["success"].astype(bool).sum()), len(g)),
+                    **_first_answer(g)})
+    table = pd.DataFrame(out, columns=["interface", "task", "n", "successes", "success", "ci_low", "ci_high", *FIRST])
     if probe is not None and len(probe):
         p = probe.copy()
         p["task"] = p["task"].map(_short)
@@ -124,7 +145,9 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
     # per-interface mean over tasks (success pooled over episodes, probe averaged over tasks)
     means = []
     for iface, g in table.groupby("interface"):
-        means.append({"interface": iface, "task": "mean", **_pooled(g), "probe_accuracy": g["probe_accuracy"].mean(),
+        first = g[g["first_n"].notna()]
+        first = {f"first_{k}": v for k, v in _pooled(first, "first_").items()} if len(first) else dict.fromkeys(FIRST, float("nan"))
+        means.append({"interface": iface, "task": "mean", **_pooled(g), **first, "probe_accuracy": g["probe_accuracy"].mean(),
                       "probe_chance": g["probe_chance"].mean(), "probe_n": g["probe_n"].sum(min_count=1),
                       "probe_mask_cue": g["probe_mask_cue"].mean(), "probe_mask_delay": g["probe_mask_delay"].mean()})
     table = pd.concat([table, pd.DataFrame(means)], ignore_index=True)
@@ -138,9 +161,10 @@ def _pct(x) -> str:
     return "–" if pd.isna(x) else f"{100 * x:.0f}"
 
 
-def _cell(r) -> str:
-    """``success% [lo, hi] (n=..)`` of one table row."""
-    return f"{_pct(r['success'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}] (n={int(r['n'])})"
+def _cell(r, prefix: str = "") -> str:
+    """``success% [lo, hi] (n=..)`` of one table row (``prefix="first_"``: its first-answer success)."""
+    p = prefix
+    return f"{_pct(r[p + 'success'])} [{_pct(r[p + 'ci_low'])}, {_pct(r[p + 'ci_high'])}] (n={int(r[p + 'n'])})"
 
 
 FLOOR, CEILING = "current", "ceiling"  # the rows that decide whether a task counts (see task_checks)
@@ -155,8 +179,15 @@ def task_checks(table: pd.DataFrame) -> pd.DataFrame:
     * **feasible**: the true-latent ceiling's interval lies wholly above the floor's
       (ceiling ``ci_low`` > floor ``ci_high``): knowing the latent must raise the executor's success.
 
-    One row per task with both a floor and a ceiling row: task, chance, floor, ceiling (the table's
-    rows), needed, feasible, counts and ``why`` (the failed checks, in words; empty when it counts).
+    Both checks, and the memory score, use the task's **score**: first-answer success
+    (:func:`_first_answer`) where every interface's rows record the actor's answers, else success. On
+    a task where a wrong touch does not end the episode (the ``-Long`` ids) success also counts
+    retries, which a reader that knows nothing reaches by trying cubes in turn; first-answer success
+    does not.
+
+    One row per task with both a floor and a ceiling row: task, score (``"first answer"`` or
+    ``"success"``), chance, floor, ceiling (the table's rows, in the score), needed, feasible, counts
+    and ``why`` (the failed checks, in words; empty when it counts).
     """
     per = table[table["task"] != "mean"]
     out = []
@@ -165,6 +196,11 @@ def task_checks(table: pd.DataFrame) -> pd.DataFrame:
         if FLOOR not in t.index or CEILING not in t.index or not t.loc[FLOOR, "n"] or not t.loc[CEILING, "n"]:
             continue
         floor, ceiling = t.loc[FLOOR], t.loc[CEILING]
+        readers = t[(t["n"] > 0) & (t.index != "oracle")]  # the privileged oracle has no answers to record
+        first = bool(readers["first_n"].notna().all())
+        score, p = ("first answer", "first_") if first else ("success", "")
+        if first:  # the checks below read success, ci_low, ci_high, n: those of the score
+            floor, ceiling = (pd.Series({k: r[p + k] for k in ("n", "success", "ci_low", "ci_high")}) for r in (floor, ceiling))
         categorical = t["probe_rmse"].isna().all()  # a continuous latent's probe reports an rmse
         chance = t["probe_chance"].dropna().iloc[0] if categorical and t["probe_chance"].notna().any() else float("nan")
         needed = bool(pd.isna(chance) or floor["ci_low"] <= chance)
@@ -176,17 +212,20 @@ def task_checks(table: pd.DataFrame) -> pd.DataFrame:
         if not feasible:
             why.append(f"the true-latent ceiling {_cell(ceiling)} is not above the floor {_cell(floor)}: "
                        "at this n, knowing the latent does not measurably raise the executor's success")
-        out.append({"task": task, "chance": chance, "floor": _cell(floor), "ceiling": _cell(ceiling),
+        out.append({"task": task, "score": score, "chance": chance, "floor": _cell(floor), "ceiling": _cell(ceiling),
                     "needed": needed, "feasible": feasible, "counts": needed and feasible, "why": "; ".join(why)})
-    return pd.DataFrame(out, columns=["task", "chance", "floor", "ceiling", "needed", "feasible", "counts", "why"])
+    return pd.DataFrame(out, columns=["task", "score", "chance", "floor", "ceiling", "needed", "feasible", "counts", "why"])
 
 
 def memory_score(table: pd.DataFrame, checks: pd.DataFrame) -> pd.DataFrame:
-    """Per interface, success pooled over the tasks that count (:func:`task_checks`) with its Wilson
-    interval, and the probe accuracy averaged over them: columns interface, n, successes, success,
-    ci_low, ci_high, probe_accuracy (empty when no task counts)."""
-    counted = set(checks.loc[checks["counts"], "task"]) if len(checks) else set()
-    per = table[table["task"].isin(counted)]
+    """Per interface, each counted task's score (:func:`task_checks`) pooled over the tasks that count,
+    with its Wilson interval, and the probe accuracy averaged over them: columns interface, n,
+    successes, success, ci_low, ci_high, probe_accuracy (empty when no task counts)."""
+    counted = checks[checks["counts"]] if len(checks) else pd.DataFrame(columns=["task", "score"])
+    first = set(counted.loc[counted["score"] == "first answer", "task"])
+    per = table[table["task"].isin(set(counted["task"]))].copy()
+    on_first = per["task"].isin(first)
+    per.loc[on_first, ["n", "successes"]] = per.loc[on_first, ["first_n", "first_successes"]].to_numpy()
     out = []
     for iface, g in per.groupby("interface", sort=False):
         out.append({"interface": iface, **_pooled(g), "probe_accuracy": g["probe_accuracy"].mean()})
@@ -198,17 +237,23 @@ def checks_markdown(table: pd.DataFrame) -> str:
     checks = task_checks(table)
     if checks.empty:
         return ""
-    lines = ["| task | chance | floor (current) | ceiling (true latent) | counts | why not |", "|---|---|---|---|---|---|"]
+    lines = ["| task | score | chance | floor (current) | ceiling (true latent) | counts | why not |",
+             "|---|---|---|---|---|---|---|"]
     for r in checks.itertuples():
-        lines.append(f"| {r.task} | {_pct(r.chance)} | {r.floor} | {r.ceiling} | {'yes' if r.counts else 'no'} | {r.why} |")
+        lines.append(f"| {r.task} | {r.score} | {_pct(r.chance)} | {r.floor} | {r.ceiling} | {'yes' if r.counts else 'no'} "
+                     f"| {r.why} |")
     lines += ["", "A task counts where memory is needed (the floor's Wilson interval reaches down to chance) and the "
-              "executor can succeed (the ceiling's interval lies above the floor's)."]
+              "executor can succeed (the ceiling's interval lies above the floor's). Score: first-answer success "
+              "(succeeded without the executor ever changing its answer, so retries do not count) where the rows "
+              "record the actor's answers, else success."]
     score = memory_score(table, checks)
     counted = ", ".join(checks.loc[checks["counts"], "task"])
     if score.empty:
         lines += ["", "No task counts, so there is no memory score."]
         return "\n".join(lines)
-    lines += ["", f"Memory score (success pooled over {counted}):", "", "| interface | success | probe |", "|---|---|---|"]
+    names = {"first answer": "first-answer success", "success": "success"}
+    scores = " and ".join(names[x] for x in sorted(set(checks.loc[checks["counts"], "score"])))
+    lines += ["", f"Memory score ({scores} pooled over {counted}):", "", "| interface | score | probe |", "|---|---|---|"]
     for r in score.to_dict("records"):
         lines.append(f"| {r['interface']} | {_cell(r) if r['n'] else '–'} | {_pct(r['probe_accuracy'])} |")
     return "\n".join(lines)
@@ -227,11 +272,13 @@ def to_markdown(table: pd.DataFrame) -> str:
                 continue
             r = r.iloc[0]
             s = "–" if pd.isna(r["n"]) or not r["n"] else _cell(r)
+            first = "" if pd.isna(r["first_n"]) or not r["first_n"] else f" · first answer {_pct(r['first_success'])}"
             probe = "" if pd.isna(r["probe_accuracy"]) else f" · probe {_pct(r['probe_accuracy'])}"
-            cells.append(s + probe)
+            cells.append(s + first + probe)
         lines.append(f"| {iface} | " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("Cells: closed-loop success % [Wilson 95%] (episodes) · latent probe accuracy % on held-out recorded episodes.")
+    lines.append("Cells: closed-loop success % [Wilson 95%] (episodes) · first-answer success % (where the rows record "
+                 "the actor's answers) · latent probe accuracy % on held-out recorded episodes.")
     return "\n".join(lines)
 
 
@@ -260,5 +307,7 @@ def load_stored(directory: Path = COMPARISON_DIR) -> tuple[pd.DataFrame, pd.Data
     directory = Path(directory)
     rows = pd.read_csv(directory / "runs.csv", keep_default_na=False, dtype={"checkpoint_sha256": str})
     rows["success"] = rows["success"].astype(str).str.lower().isin(("true", "1"))
+    if "answer_changes" in rows:
+        rows["answer_changes"] = pd.to_numeric(rows["answer_changes"], errors="coerce")
     probe = pd.read_csv(directory / "probe.csv") if (directory / "probe.csv").exists() else pd.DataFrame()
     return rows, probe

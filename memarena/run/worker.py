@@ -191,8 +191,13 @@ class EpisodeWorker:
             row.decision_latency_ms_p95 = float(np.percentile(latencies, 95))
             row.tokens_per_decision_mean, row.tokens_per_decision_max = float(np.mean(tokens)), int(max(tokens))
         row.memory_bytes_peak = int(peak)
-        if out.last is not None and out.last.info:
-            row.info = json.dumps(dict(out.last.info), sort_keys=True, default=str)
+        info = dict(out.last.info) if out.last is not None and out.last.info else {}
+        report = getattr(self.actor, "episode_info", None)
+        acted = report() if callable(report) else None
+        if acted:
+            info["actor"] = dict(acted)
+        if info:
+            row.info = json.dumps(info, sort_keys=True, default=str)
         end = getattr(self.actor, "end_episode", None)  # remote actors report the result to their server
         if callable(end):
             end({"success": row.success, "steps": row.steps, "termination_reason": out.termination,

@@ -273,6 +273,32 @@ class ReferenceActor(ActorBase):
         self.executor.reset(key, instruction, action_spec)
         if self.stream is not None:
             self.stream.reset()
+        self._answer: tuple | None = None  # the last answer-phase read
+        self._answer_reads = self._answer_changes = 0
+
+    def _count_answer(self, privileged: Mapping[str, Any], latent: np.ndarray, new_read: bool) -> None:
+        """Follows the answer the executor acts on once the answer phase has begun (a discrete latent
+        only). The read in force when the phase begins is the first answer, even if it was made at a
+        decision before it; every later read is another, and one that differs from the answer before it
+        is a changed answer: the executor turning to another target."""
+        state = privileged.get("state", {}) or {}
+        if self.spec.kind == "continuous" or int(privileged.get("elapsed_steps", 0)) < answer_step(state):
+            return
+        if not new_read and self._answer is not None:
+            return  # between decisions the answer in force is the last one counted
+        value = tuple(np.asarray(latent).reshape(-1).tolist())
+        self._answer_reads += 1
+        self._answer_changes += int(self._answer is not None and value != self._answer)
+        self._answer = value
+
+    def episode_info(self) -> dict[str, int]:
+        """``answer_reads`` (the reads the executor acted on in the answer phase: the one in force when it
+        began, then one per decision) and ``answer_changes`` (how often the answer changed between them). An episode that succeeds with no change succeeded on its first
+        answer: on the ``-Long`` ids, where a wrong touch does not end the episode, this is the score
+        that retries cannot raise. Empty for a continuous latent (Intercept)."""
+        if self.spec.kind == "continuous":
+            return {}
+        return {"answer_reads": self._answer_reads, "answer_changes": self._answer_changes}
 
     def read_latent(self, context: MemoryContext) -> np.ndarray:
         """The latent the reader reads from ``context`` (never from privileged state)."""
@@ -301,9 +327,11 @@ class ReferenceActor(ActorBase):
             raise UsageError("the reference actor's executor needs privileged motion state (reads_privileged=True)")
         latent = self.spec.value(p) if self.mode == "true" else self.read_latent(context)
         self.last_latent = latent
+        self._count_answer(p, latent, new_read=True)
         return self.executor.act(p, latent)
 
     def follow(self, frame: Frame) -> np.ndarray:
         """Between decisions: the executor's next action from the newest frame and the last read latent."""
         # the ceiling (latent="true") also takes its latent at decisions only, as the reader does
+        self._count_answer(frame.privileged, self.last_latent, new_read=False)
         return self.executor.act(frame.privileged, self.last_latent, new_read=False)
