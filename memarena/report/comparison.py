@@ -81,16 +81,18 @@ def _short(task: str) -> str:
     return task.replace("-VLA-v0", "")
 
 
-def _rate(k: int, n: int) -> dict:
-    """``k`` successes of ``n`` episodes: n, successes, success and its Wilson 95% interval."""
+def _rate(k: int, n: int, prefix: str = "") -> dict:
+    """``k`` successes of ``n`` episodes: n, successes, success and its Wilson 95% interval, each key
+    behind ``prefix`` (``"first_"``: first-answer success)."""
     lo, hi = wilson_interval(k, n)
-    return {"n": n, "successes": k, "success": k / n if n else float("nan"), "ci_low": lo, "ci_high": hi}
+    return {f"{prefix}{key}": v for key, v in
+            (("n", n), ("successes", k), ("success", k / n if n else float("nan")), ("ci_low", lo), ("ci_high", hi))}
 
 
 def _pooled(g: pd.DataFrame, prefix: str = "") -> dict:
-    """:func:`_rate` of the episodes pooled over the table rows ``g`` (``prefix="first_"``: of their
-    first-answer successes), keyed without the prefix."""
-    return _rate(int(g[f"{prefix}successes"].fillna(0).sum()), int(g[f"{prefix}n"].fillna(0).sum()))
+    """:func:`_rate` of the episodes pooled over the table rows ``g``, read from and keyed by the
+    columns behind ``prefix``."""
+    return _rate(int(g[f"{prefix}successes"].fillna(0).sum()), int(g[f"{prefix}n"].fillna(0).sum()), prefix)
 
 
 FIRST = ("first_n", "first_successes", "first_success", "first_ci_low", "first_ci_high")
@@ -103,7 +105,7 @@ def _first_answer(g: pd.DataFrame) -> dict:
     changes = pd.to_numeric(g["answer_changes"], errors="coerce") if "answer_changes" in g else pd.Series(float("nan"), g.index)
     if g.empty or changes.isna().any():
         return dict.fromkeys(FIRST, float("nan"))
-    return {f"first_{k}": v for k, v in _rate(int((g["success"].astype(bool) & (changes == 0)).sum()), len(g)).items()}
+    return _rate(int((g["success"].astype(bool) & (changes == 0)).sum()), len(g), "first_")
 
 
 def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> pd.DataFrame:
@@ -146,7 +148,7 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
     means = []
     for iface, g in table.groupby("interface"):
         first = g[g["first_n"].notna()]
-        first = {f"first_{k}": v for k, v in _pooled(first, "first_").items()} if len(first) else dict.fromkeys(FIRST, float("nan"))
+        first = _pooled(first, "first_") if len(first) else dict.fromkeys(FIRST, float("nan"))
         means.append({"interface": iface, "task": "mean", **_pooled(g), **first, "probe_accuracy": g["probe_accuracy"].mean(),
                       "probe_chance": g["probe_chance"].mean(), "probe_n": g["probe_n"].sum(min_count=1),
                       "probe_mask_cue": g["probe_mask_cue"].mean(), "probe_mask_delay": g["probe_mask_delay"].mean()})
@@ -161,10 +163,9 @@ def _pct(x) -> str:
     return "–" if pd.isna(x) else f"{100 * x:.0f}"
 
 
-def _cell(r, prefix: str = "") -> str:
-    """``success% [lo, hi] (n=..)`` of one table row (``prefix="first_"``: its first-answer success)."""
-    p = prefix
-    return f"{_pct(r[p + 'success'])} [{_pct(r[p + 'ci_low'])}, {_pct(r[p + 'ci_high'])}] (n={int(r[p + 'n'])})"
+def _cell(r) -> str:
+    """``success% [lo, hi] (n=..)`` of one table row."""
+    return f"{_pct(r['success'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}] (n={int(r['n'])})"
 
 
 FLOOR, CEILING = "current", "ceiling"  # the rows that decide whether a task counts (see task_checks)

@@ -293,9 +293,10 @@ class ReferenceActor(ActorBase):
 
     def episode_info(self) -> dict[str, int]:
         """``answer_reads`` (the reads the executor acted on in the answer phase: the one in force when it
-        began, then one per decision) and ``answer_changes`` (how often the answer changed between them). An episode that succeeds with no change succeeded on its first
-        answer: on the ``-Long`` ids, where a wrong touch does not end the episode, this is the score
-        that retries cannot raise. Empty for a continuous latent (Intercept)."""
+        began, then one per decision) and ``answer_changes`` (how often the answer changed between
+        them). An episode that succeeds with no change succeeded on its first answer: on the ``-Long``
+        ids, where a wrong touch does not end the episode, this is the score that retries cannot raise.
+        Empty for a continuous latent (Intercept)."""
         if self.spec.kind == "continuous":
             return {}
         return {"answer_reads": self._answer_reads, "answer_changes": self._answer_changes}
