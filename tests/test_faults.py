@@ -114,6 +114,19 @@ def test_workers_that_cannot_start_stop_the_run_with_the_error(tmp_path):
     assert time.time() - started < 60
 
 
+@pytest.mark.timeout(120)
+def test_a_script_that_runs_at_import_time_is_told_to_guard_it(tmp_path):
+    script = tmp_path / "unguarded.py"
+    script.write_text("from pathlib import Path\nfrom memarena.run.runner import RunConfig, run\n"
+                      f"run(RunConfig(suite='faulty', plugins=('faulty',), policy='toy-last', actor='random', "
+                      f"tasks=('probe',), workers=2, output=Path({str(tmp_path / 'runs')!r})))\n")
+    env = os.environ | {"PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=100)
+    assert done.returncode != 0
+    last = done.stderr.strip().splitlines()[-1]
+    assert "worker processes die while starting" in last and 'if __name__ == "__main__":' in last, last
+
+
 # ---- the whole run is killed -----------------------------------------------------------------
 
 
@@ -197,6 +210,37 @@ def test_sigkill_of_the_whole_run_at_20_random_moments_then_resume_gives_exactly
     assert "infrastructure errors 2 (excluded from rates)" in final.stdout or "already done" in final.stdout
     loaded = results.load_runs([out])
     assert not loaded.problems and len(loaded.rows) == planned
+
+
+@pytest.mark.timeout(240)
+def test_sigterm_stops_the_run_like_ctrl_c_and_resume_gives_exactly_the_plan(tmp_path):
+    tasks = ["slow", "flaky"]
+    env = os.environ | {"FAULTY_SLEEP": "0.1"}
+    out = tmp_path / "runs"
+    args = [*MEMARENA, "run", *FAULTY, "--tasks", ",".join(tasks), "-o", str(out), "--run-name", "term", "--resume",
+            "--workers", "2"]
+    run_dir = out / "term"
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    started = time.time()
+    while time.time() - started < 60 and proc.poll() is None and _count(run_dir) < 2:
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before it could be stopped"
+    kids = _children(proc.pid)
+    assert kids, "no worker processes to stop"
+    proc.send_signal(signal.SIGTERM)  # the main process only, as `kill PID` does
+    text, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, text
+    assert "interrupted by SIGTERM" in text and "--resume" in text
+    deadline = time.time() + 10  # multiprocessing's resource tracker leaves once the run has gone
+    while time.time() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.05)
+    assert not any(_alive(k) for k in kids), "worker processes outlived their run"
+    stopped_at = _count(run_dir)
+    assert 2 <= stopped_at < len(planned_ids(tasks)), "SIGTERM did not land mid-run"
+    final = subprocess.run(args, env=env, capture_output=True, text=True, timeout=180)
+    assert final.returncode == 0, final.stderr
+    assert_exactly_planned(run_dir, tasks)
 
 
 # ---- the simulator raises --------------------------------------------------------------------

@@ -6,8 +6,11 @@ on its :class:`memarena.run.config.RunConfig` field, and this module builds the 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
+import signal
+import threading
 from pathlib import Path
 from typing import Any, Optional
 
@@ -110,6 +113,26 @@ def build_run_config(flags_given: dict[str, Any], config_file: Optional[Path]) -
     return RunConfig(**merged)
 
 
+@contextlib.contextmanager
+def _sigterm_interrupts(state: dict) -> Any:
+    """SIGTERM (``kill``, a batch scheduler's time limit) stops the run as Ctrl-C does: the workers are
+    stopped, the written rows stand and ``--resume`` goes on. Without it the parent died at once and
+    the episodes its workers were running finished for nobody."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        state["signal"] = signum
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
 def run(**given: Any) -> None:
     """Run a suite's episodes with a memory interface and an actor; one parquet row per episode.
 
@@ -118,6 +141,7 @@ def run(**given: Any) -> None:
     config_file, url = given.pop("config"), given.pop("url")
     values = {f.name: _value(flag, given[f.name]) for f, flag in flags()}
     cfg = build_run_config(values | {"url": url}, config_file)
+    stopped_by: dict = {}
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("success {task.fields[rate]}"), TextColumn("errors {task.fields[errs]}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as progress:
@@ -131,7 +155,8 @@ def run(**given: Any) -> None:
             progress.update(bar, completed=s.already_done + s.ran, rate=rate, errs=f"{s.errors}+{s.infra_errors} infra")
 
         try:
-            summary = run_suite(cfg, on_row=on_row, prepared=prepared)
+            with _sigterm_interrupts(stopped_by):
+                summary = run_suite(cfg, on_row=on_row, prepared=prepared)
         except ResultsWriteError as exc:
             progress.stop()
             if exc.summary is not None:
@@ -141,8 +166,9 @@ def run(**given: Any) -> None:
     if summary.worker_deaths:
         out.print(f"worker deaths: {summary.worker_deaths} (each replaced); episodes re-run after one: {summary.retried}")
     if summary.interrupted:
-        console.print("[yellow]interrupted[/]; continue with the same command plus --resume")
-        raise typer.Exit(130)
+        by = " by SIGTERM" if stopped_by.get("signal") == signal.SIGTERM else ""
+        console.print(f"[yellow]interrupted{by}[/]; continue with the same command plus --resume")
+        raise typer.Exit(128 + int(stopped_by.get("signal", signal.SIGINT)))
 
 
 _params = [_parameter(f.name, flag, _default_text(f)) for f, flag in flags()] + [_parameter(n, fl) for n, fl in _EXTRA]

@@ -34,6 +34,7 @@ import pickle
 import re
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -145,6 +146,17 @@ class _Process:
         child.close()
 
 
+def _unguarded_script_hint() -> str:
+    """Spawned workers import the parent's main script; one that starts a run at import time makes
+    every worker start another and die. The usual cause when ``run()`` is called from a script."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if not path or getattr(main, "__spec__", None) is not None or Path(path).name in ("memarena", "pytest"):
+        return ""
+    return (f"; if {path} calls memarena's run() at import time, put that under `if __name__ == \"__main__\":` "
+            "(each spawned worker imports that script)")
+
+
 class PoolTransport:
     """Spawned worker processes on this machine; they write their rows themselves."""
 
@@ -228,7 +240,7 @@ class PoolTransport:
 
     def startup_failure(self, cause: str, times: int) -> str:
         return (f"worker processes die while starting ({cause}, {times} times running); "
-                "run with --workers 1 to see the error in this process")
+                "run with --workers 1 to see the error in this process" + _unguarded_script_hint())
 
     def start_timeout_message(self) -> str:
         return ""
