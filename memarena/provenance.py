@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import functools
 import json
+import platform
 import socket
 import subprocess
 from importlib.metadata import PackageNotFoundError, version
@@ -51,8 +52,41 @@ def package_versions() -> str:
     return json.dumps(found, sort_keys=True)
 
 
+@functools.cache
+def cpu() -> str:
+    """The processor, as far as it decides floating-point results: model, vendor, family/model numbers,
+    architecture and the widest SIMD that numpy dispatches to (e.g. ``AMD EPYC (AuthenticAMD 25/1,
+    x86_64, AVX2)``). Simulator rows are deterministic on one machine but can differ in their last
+    bits between processors, and a continuous action carries that into the trajectory."""
+    fields: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if not line.strip():
+                    break  # the first processor is enough
+                key, _, value = line.partition(":")
+                fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    simd = ""
+    try:
+        from numpy.core._multiarray_umath import __cpu_features__ as features
+
+        for name in ("AVX512_SKX", "AVX512F", "AVX2", "AVX", "SSE42", "ASIMD", "VSX"):
+            if features.get(name):
+                simd = name
+                break
+    except ImportError:
+        pass
+    model = fields.get("model name") or platform.processor() or "unknown processor"
+    numbers = "/".join(x for x in (fields.get("cpu family", ""), fields.get("model", "")) if x)
+    detail = ", ".join(x for x in (" ".join(y for y in (fields.get("vendor_id", ""), numbers) if y), platform.machine(), simd) if x)
+    return f"{model} ({detail})" if detail else model
+
+
 def host() -> str:
-    return socket.gethostname()
+    """The machine a row ran on: its host name and :func:`cpu`."""
+    return f"{socket.gethostname()} [{cpu()}]"
 
 
 def now() -> str:

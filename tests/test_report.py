@@ -84,6 +84,19 @@ def test_latex_cells_match_the_paper(published_only):
     assert "Other & MemER~\\citep{memer} & - & 48.8 & \\underline{53.2} & \\underline{38.0} & 29.5 & 42.4 \\\\" in rme
 
 
+def test_a_published_row_keeps_its_cells_in_the_files_order_and_a_reported_cells_note():
+    """Cells of one row tie on ``order``: a stable sort keeps the file's order on every CPU (an unstable
+    one orders ties by the machine's sort kernel), and the row's note is a reported cell's, never the
+    "printed as --" note of a missing one."""
+    pub, cols = load_published(), load_columns()
+    table = rt.build_table("tab:libero", pub, cols)
+    ript = next(r for r in table.rows if r.method == "RIPT-VLA")
+    in_file = pub[(pub["table"] == "tab:libero") & (pub["method"] == "RIPT-VLA")]["column"].tolist()
+    assert list(ript.cells) == in_file
+    assert ript.note == "quoted at its reported four-suite average (app:impl)"
+    assert any(cell.value is None for cell in ript.cells.values())  # it has cells printed as --
+
+
 def test_bold_and_underline_of_the_robomme_table_match_the_printed_marks():
     pub, cols = load_published(), load_columns()
     table = rt.build_table("tab:robomme", pub, cols)

@@ -44,7 +44,7 @@ def _named(data: pd.DataFrame, min_suites: int) -> list[str]:
     counts = pub.groupby("method")["suite"].nunique()
     names = set(counts[counts >= min_suites].index) | set(pub.loc[pub["is_ours"] & pub["ranked"], "method"])
     names -= set(pub.loc[pub["reference"], "method"])
-    mean = pub[pub["method"].isin(names)].groupby("method")["score"].mean().sort_values(ascending=False)
+    mean = pub[pub["method"].isin(names)].groupby("method")["score"].mean().sort_values(ascending=False, kind="stable")
     repro = list(dict.fromkeys(data.loc[data["source"] == "reproduced", "method"]))
     return repro + list(mean.index)
 

@@ -141,7 +141,7 @@ class Table:
 # ------------------------------------------------------------------------------------- published
 
 def _column_specs(table: str, published: pd.DataFrame, columns: pd.DataFrame) -> list[ColumnSpec]:
-    specs = columns[columns["table"] == table].sort_values("col_order")
+    specs = columns[columns["table"] == table].sort_values("col_order", kind="stable")
     cells = published[published["table"] == table]
     out = []
     for s in specs.to_dict("records"):
@@ -152,7 +152,9 @@ def _column_specs(table: str, published: pd.DataFrame, columns: pd.DataFrame) ->
 
 
 def _published_rows(table: str, published: pd.DataFrame) -> list[TableRow]:
-    cells = published[published["table"] == table].sort_values(["order"])
+    # a stable sort: ties keep the file's order on every CPU (numpy's quicksort orders ties differently
+    # where it dispatches to AVX-512), so a row's first cell, and the report, are the same everywhere
+    cells = published[published["table"] == table].sort_values(["order"], kind="stable")
     rows, cited = [], set()
     for (order, method), g in cells.groupby(["order", "method"], sort=True):
         first = g.iloc[0]
@@ -162,9 +164,11 @@ def _published_rows(table: str, published: pd.DataFrame) -> list[TableRow]:
         kind = "reference" if bool(first["reference_only"]) else "published"
         row_cells = {r["column"]: Cell(r["printed"], None if pd.isna(r["value"]) else float(r["value"]),
                                        printed_emphasis=r["emphasis"]) for r in g.to_dict("records")}
+        reported = g[g["value"].notna()]  # the row's note: a reported cell's, not one printed as "--"
+        note = (reported.iloc[0] if len(reported) else first)["note"]
         rows.append(TableRow(label, method, first["group"], kind, bool(first["ranked"]), row_cells,
                              first.get("integration", ""), citation, bool(first["is_ours"]), first["memory_family"],
-                             first["note"], {"citation": first["citation"], "table": table}))
+                             note, {"citation": first["citation"], "table": table}))
     return rows
 
 
@@ -212,7 +216,7 @@ def _aggregate_estimates(est: dict, tables: tuple[str, ...], columns: pd.DataFra
     cinfo = {(r["table"], r["column"]): r for r in columns.to_dict("records")}
     aggs = columns[columns["table"].isin(tables) & columns["aggregation"].isin(["mean", "weighted_mean"])]
     for _ in range(3):  # aggregates of aggregates (RoboMME AVG of categories of tasks)
-        for spec in aggs.sort_values("col_order").to_dict("records"):
+        for spec in aggs.sort_values("col_order", kind="stable").to_dict("records"):
             key = (spec["table"], spec["column"])
             part_table = spec["parts_table"] or spec["table"]
             parts = [(part_table, p) for p in spec["parts"].split(";") if p]
@@ -232,7 +236,7 @@ def partial_estimates(est: dict, tables: tuple[str, ...], columns: pd.DataFrame)
     aggs = columns[columns["table"].isin(tables) & columns["aggregation"].isin(["mean", "weighted_mean"])]
     out: dict[tuple[str, str], Partial] = {}
     for _ in range(3):  # aggregates of aggregates
-        for spec in aggs.sort_values("col_order").to_dict("records"):
+        for spec in aggs.sort_values("col_order", kind="stable").to_dict("records"):
             key = (spec["table"], spec["column"])
             part_table = spec["parts_table"] or spec["table"]
             parts = [(part_table, p) for p in spec["parts"].split(";") if p]
