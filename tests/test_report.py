@@ -487,12 +487,18 @@ def test_the_stored_long_comparison_counts_rememberColor3_long_on_first_answers(
     assert "Memory score (first-answer success pooled over RememberColor3-Long)" in comparison.checks_markdown(table)
 
 
-def test_intercept_is_left_out_of_the_stored_short_memory_score():
+def test_the_stored_short_comparison_scores_remembercolor_on_first_answers_and_leaves_intercept_out():
+    """RememberColor's rows record the actor's answers; InterceptMedium's continuous latent has none to
+    count, so it stays on success, and its ceiling is not above its floor."""
     from memarena.report import comparison
 
     table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_DIR))
     checks = comparison.task_checks(table).set_index("task")
     assert checks["counts"].to_dict() == {"InterceptMedium": False, "RememberColor3": True,
                                           "RememberColor5": True, "RememberColor9": True}
+    assert checks["score"].to_dict() == {"InterceptMedium": "success", "RememberColor3": "first answer",
+                                         "RememberColor5": "first answer", "RememberColor9": "first answer"}
+    per = table[table["task"] == "RememberColor3"].set_index("interface")
+    assert per.loc["current", "first_successes"] < per.loc["current", "successes"]  # the floor's retries
     text = comparison.checks_markdown(table)
-    assert "Memory score (success pooled over RememberColor3, RememberColor5, RememberColor9)" in text
+    assert "Memory score (first-answer success pooled over RememberColor3, RememberColor5, RememberColor9)" in text
