@@ -502,3 +502,6 @@ def test_the_stored_short_comparison_scores_remembercolor_on_first_answers_and_l
     assert per.loc["current", "first_successes"] < per.loc["current", "successes"]  # the floor's retries
     text = comparison.checks_markdown(table)
     assert "Memory score (first-answer success pooled over RememberColor3, RememberColor5, RememberColor9)" in text
+    score = comparison.memory_score(table, checks.reset_index()).set_index("interface")
+    assert "oracle" not in score.index  # it records no answers, so it has no first-answer score
+    assert score.loc["current", ["successes", "n"]].tolist() == [3, 30]

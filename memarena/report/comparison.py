@@ -221,7 +221,8 @@ def task_checks(table: pd.DataFrame) -> pd.DataFrame:
 def memory_score(table: pd.DataFrame, checks: pd.DataFrame) -> pd.DataFrame:
     """Per interface, each counted task's score (:func:`task_checks`) pooled over the tasks that count,
     with its Wilson interval, and the probe accuracy averaged over them: columns interface, n,
-    successes, success, ci_low, ci_high, probe_accuracy (empty when no task counts)."""
+    successes, success, ci_low, ci_high, probe_accuracy (empty when no task counts). An interface with
+    no scored episode (the oracle, which records no answers, on tasks scored on first answers) has no row."""
     counted = checks[checks["counts"]] if len(checks) else pd.DataFrame(columns=["task", "score"])
     first = set(counted.loc[counted["score"] == "first answer", "task"])
     per = table[table["task"].isin(set(counted["task"]))].copy()
@@ -229,7 +230,9 @@ def memory_score(table: pd.DataFrame, checks: pd.DataFrame) -> pd.DataFrame:
     per.loc[on_first, ["n", "successes"]] = per.loc[on_first, ["first_n", "first_successes"]].to_numpy()
     out = []
     for iface, g in per.groupby("interface", sort=False):
-        out.append({"interface": iface, **_pooled(g), "probe_accuracy": g["probe_accuracy"].mean()})
+        pooled = _pooled(g)
+        if pooled["n"]:  # the oracle records no answers: it has no first-answer score to pool
+            out.append({"interface": iface, **pooled, "probe_accuracy": g["probe_accuracy"].mean()})
     return pd.DataFrame(out, columns=["interface", "n", "successes", "success", "ci_low", "ci_high", "probe_accuracy"])
 
 
