@@ -79,8 +79,9 @@ def cpu() -> str:
     except ImportError:
         pass
     model = fields.get("model name") or platform.processor() or "unknown processor"
-    numbers = "/".join(x for x in (fields.get("cpu family", ""), fields.get("model", "")) if x)
-    detail = ", ".join(x for x in (" ".join(y for y in (fields.get("vendor_id", ""), numbers) if y), platform.machine(), simd) if x)
+    numbers = "/".join(filter(None, (fields.get("cpu family"), fields.get("model"))))
+    vendor = " ".join(filter(None, (fields.get("vendor_id"), numbers)))
+    detail = ", ".join(filter(None, (vendor, platform.machine(), simd)))
     return f"{model} ({detail})" if detail else model
 
 

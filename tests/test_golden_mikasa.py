@@ -34,8 +34,7 @@ pytestmark = [
 ]
 
 GOLDEN_PATH = Path(__file__).parent / "data" / "golden_mikasa.json"
-GOLDEN = json.loads(GOLDEN_PATH.read_text())
-VARIANTS = GOLDEN["variants"]
+VARIANTS = json.loads(GOLDEN_PATH.read_text())["variants"]
 COLUMNS = sorted(VARIANTS[0]["rows"][0])
 CASES = [
     dict(suite="mikasa", policy="native", tasks=("RememberColor3-VLA-v0", "InterceptMedium-VLA-v0"), episodes=2),
@@ -132,8 +131,8 @@ def test_recorded_training_episodes_are_the_golden_arrays(tmp_path):
     _check(golden_hashes(tmp_path), "collect", _same_hashes)
 
 
-def test_golden_variants_differ_only_in_their_numbers():
-    """The variants are one set of episodes: the same keys and outcomes' columns, every machine's."""
+def test_golden_variants_are_one_set_of_episodes_one_per_recorded_machine():
+    """Every variant holds the same keys and recorded files; their columns may differ, as machines do."""
     ids = [[(r["run_id"], r["episode_id"]) for r in v["rows"]] for v in VARIANTS]
     assert all(i == ids[0] for i in ids) and all(sorted(v["collect"]) == sorted(VARIANTS[0]["collect"]) for v in VARIANTS)
     machines = [v.get("machine") for v in VARIANTS if v.get("machine")]
