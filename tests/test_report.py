@@ -175,7 +175,7 @@ def _row(run_id, suite, task, category, i, policy, actor, success, on_protocol=T
     return EpisodeRow(run_id=run_id, suite=suite, task=task, category=category, episode_index=i, seed=1000 + i,
                       episode_id=EpisodeKey(suite, task, i, 1000 + i).id, policy=policy, actor=actor, success=success, status=status,
                       on_protocol=on_protocol, protocol_hash=f"ph-{suite}-{on_protocol}", git_sha="abc1234def5678",
-                      checkpoint_sha256="", **kw)
+                      **{"checkpoint_sha256": "", **kw})
 
 
 @pytest.fixture(scope="module")
@@ -468,6 +468,29 @@ def test_where_the_rows_record_answers_a_task_is_scored_on_first_answers_so_retr
     # without the answers (rows from before they were recorded) the same task is scored on success
     plain = comparison.task_checks(comparison.comparison_table(rows.drop(columns="answer_changes"), probe)).set_index("task")
     assert plain.loc["L", "score"] == "success" and not plain.loc["L", "counts"]
+
+
+def test_a_report_of_local_comparison_runs_scores_them_on_the_answers_their_rows_record(tmp_path):
+    """Rows as the runner writes them carry the actor's answers in ``info``: the report's own
+    reproduced comparison reads them from there, so a floor that retries is scored on its first
+    answers, as the stored comparisons are."""
+    task = "RememberColor3-VLA-v0"
+    category = next(t.category for t in mikasa.CARD.tasks if t.name == task)
+    changes = {"ceiling": [0] * 20, "current": [0] * 4 + [1] * 16, "native": [0] * 19 + [1]}
+    for label, per in changes.items():
+        for i, c in enumerate(per):
+            write_row(tmp_path / f"run-{label}", _row(
+                f"run-{label}", "mikasa", task, category, i, "current" if label == "ceiling" else label, "reference",
+                True, checkpoint_sha256="" if label == "ceiling" else "abc",
+                info=json.dumps({"actor": {"answer_reads": 9, "answer_changes": c}})))
+    result = render_report([tmp_path], tmp_path / "reports")
+    assert result.problems == []
+    md = (tmp_path / "reports" / "comparison.md").read_text()
+    local = md.split("### Reproduced runs in this report")[1].split("### Stored runs")[0]
+    assert "| interface | RememberColor3 | mean |" in local  # the stored probe's other tasks were not run here
+    assert "#### Which tasks count (reproduced runs)" in local
+    assert "| RememberColor3 | first answer | 33 | 20 [8, 42] (n=20) | 100 [84, 100] (n=20) | yes |" in local
+    assert "| native | 95 [76, 99] (n=20) |" in local  # 19 of its 20 successes on the first answer
 
 
 def test_the_stored_long_comparison_counts_rememberColor3_long_on_first_answers():

@@ -6,25 +6,14 @@ is :mod:`memarena.report.comparison`'s.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pandas as pd
 
 from memarena.checkpoints import SHIPPED_MEMORIES, shipped_checkpoint
 from memarena.reference.probe import probe
-from memarena.report.comparison import COMPARISON_DIR, RUN_COLUMNS
+from memarena.report.comparison import COMPARISON_DIR, RUN_COLUMNS, answer_changes
 from memarena.run.runner import RunConfig, run
-
-
-def answer_changes(info: str) -> float:
-    """How often the reference actor's answer changed in the answer phase (the row's ``info``, under
-    ``"actor"``; :meth:`ReferenceActor.episode_info`); NaN where the row does not say."""
-    try:
-        value = (json.loads(info or "{}").get("actor") or {}).get("answer_changes")
-    except (TypeError, ValueError, AttributeError):
-        return float("nan")
-    return float("nan") if value is None else float(value)
 
 
 def store(rows: pd.DataFrame, probe: pd.DataFrame, directory: Path = COMPARISON_DIR) -> None:

@@ -31,6 +31,7 @@ its mechanism measurements (:mod:`memarena.reference.mechanism`) beside it.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import NamedTuple
 
@@ -95,6 +96,16 @@ def _pooled(g: pd.DataFrame, prefix: str = "") -> dict:
     return _rate(int(g[f"{prefix}successes"].fillna(0).sum()), int(g[f"{prefix}n"].fillna(0).sum()), prefix)
 
 
+def answer_changes(info: str) -> float:
+    """How often the reference actor's answer changed in the answer phase (the row's ``info``, under
+    ``"actor"``; :meth:`ReferenceActor.episode_info`); NaN where the row does not say."""
+    try:
+        value = (json.loads(info or "{}").get("actor") or {}).get("answer_changes")
+    except (TypeError, ValueError, AttributeError):
+        return float("nan")
+    return float("nan") if value is None else float(value)
+
+
 FIRST = ("first_n", "first_successes", "first_success", "first_ci_low", "first_ci_high")
 
 
@@ -111,7 +122,8 @@ def _first_answer(g: pd.DataFrame) -> dict:
 def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> pd.DataFrame:
     """One row per (interface, task) plus a ``mean`` task per interface.
 
-    ``rows``: run rows (``memarena.run.results.load_runs(...).rows`` or :func:`load_stored`), only
+    ``rows``: run rows (``memarena.run.results.load_runs(...).rows``, whose ``info`` gives
+    ``answer_changes``, or :func:`load_stored`), only
     ``status == "ok"`` rows count (infrastructure errors and crashes are excluded, as in reports).
     ``probe``: probe rows with ``memory``, ``task``, ``intervention``, ``accuracy``, ``chance``,
     ``n_episodes`` (``intervention == "none"`` gives ``probe_accuracy``; ``mask:cue`` and ``mask:delay``
@@ -125,6 +137,8 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
     ok = rows[rows["status"] == "ok"].copy() if "status" in rows else rows.copy()
     ok = ok[ok["intervention"].fillna("none") == "none"] if "intervention" in ok else ok
     ok["interface"] = ok.apply(label, axis=1)
+    if "answer_changes" not in ok and "info" in ok:  # run rows (load_runs) carry it in info; stored rows as a column
+        ok["answer_changes"] = ok["info"].map(answer_changes)
     out = []
     for (iface, task), g in ok.groupby(["interface", "task"]):
         out.append({"interface": iface, "task": _short(task), **_rate(int(g["success"].astype(bool).sum()), len(g)),

@@ -119,8 +119,13 @@ def comparison_markdown(rows: pd.DataFrame) -> str:
         stored, probe = comparison.load_stored(store) if (store / "runs.csv").exists() else (None, None)
         section = []
         if not local.empty:
-            section.append("\n### Reproduced runs in this report\n\n"
-                           + comparison.to_markdown(comparison.comparison_table(local, probe)))
+            # the stored probe, for the tasks run here: a task nobody ran here gets no column
+            mine = None if probe is None else probe[probe["task"].isin(set(local["task"]))]
+            table = comparison.comparison_table(local, mine)
+            section.append("\n### Reproduced runs in this report\n\n" + comparison.to_markdown(table) + "\n")
+            checks = comparison.checks_markdown(table)
+            if checks:
+                section.append("\n#### Which tasks count (reproduced runs)\n\n" + checks + "\n")
         if stored is not None:
             runs = ", ".join(sorted(stored["run_id"].unique()))
             table = comparison.comparison_table(stored, probe)
