@@ -32,6 +32,9 @@ class Actor(Protocol):
       decision (its frame and the context's ``current`` images) and between decisions (``follow``),
       so the adapter renders nothing else (:mod:`memarena.demand`). Without it the actor is handed
       every camera at each decision.
+    * ``check_task(task: str) -> None``: raises :class:`~memarena.errors.TaskNotCovered` for a task
+      the actor cannot play; the runner asks before the episode starts, records it as an error and
+      keeps the simulator, so each further episode of the task costs nothing.
     * ``episode_info() -> dict``: what the actor did in the episode just run, stored in the row's
       ``info`` under ``"actor"`` (JSON-serialisable; the reference actor counts its answer-phase reads
       and how often the answer changed between them).
@@ -40,7 +43,8 @@ class Actor(Protocol):
     ``"memory_options"`` and ``"actor_options"``: options the run gets where the user gave none of
     the same name, decided at planning and hashed with the rest (the reference actor picks the
     reader trained for the run's memory interface, and the compressor / recurrent weights it was
-    trained with).
+    trained with). ``covered_tasks(suite, actor_options) -> (what, tasks) | None`` says at planning
+    which tasks it can play, so a run is told before it starts which episodes will be errors.
     """
 
     name: str

@@ -63,6 +63,12 @@ class RenderingUnavailable(MemarenaError):
     exit_code = 2
 
 
+class TaskNotCovered(UsageError):
+    """The run's actor cannot play a planned task (the reference actor's reader was not trained on
+    it). Its episodes are recorded as errors with this reason, before they start; the simulator is
+    kept, so each further episode of the task costs nothing."""
+
+
 class CorruptResult(MemarenaError):
     """A result file that cannot be read, or whose contents break the row schema; names the file so
     nothing else is lost."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -273,3 +274,27 @@ def test_the_ceiling_needs_no_reader(tmp_path):
     ceiling = prepare(RunConfig(suite="mikasa-long", policy="current", actor="reference",
                                 actor_options={"latent": "true"}, output=tmp_path))
     assert ceiling.config.actor_options["latent"] == "true"
+
+
+@sim
+def test_a_run_of_the_whole_suite_is_told_which_tasks_the_shipped_readers_cover(tmp_path):
+    """The shipped mikasa-long readers are trained on RememberColor3-Long alone: `memarena run
+    --suite mikasa-long` says so before it starts, and an episode of another task is recorded as an
+    error with the reason on the real simulator, without stepping it."""
+    import subprocess
+    import sys
+
+    from memarena.run.results import load_runs
+
+    result = subprocess.run([sys.executable, "-m", "memarena", "run", "--suite", "mikasa-long", "--policy", "native",
+                             "--tasks", "RememberColor5-Long-VLA-v0", "--episodes", "2", "--workers", "1",
+                             "--output", str(tmp_path)], capture_output=True, text=True, timeout=600,
+                            env=os.environ | {"COLUMNS": "200"})
+    assert result.returncode == 0, result.stdout + result.stderr
+    said = " ".join((result.stdout + result.stderr).split())
+    assert ("mikasa-long-native.pt covers RememberColor3-Long-VLA-v0; the 2 episodes of RememberColor5-Long-VLA-v0 "
+            "will not run") in said and "--tasks RememberColor3-Long-VLA-v0 runs only those" in said
+    rows = load_runs([tmp_path]).rows
+    assert len(rows) == 2 and (rows["status"] == "error").all() and (rows["steps"] == 0).all()
+    assert rows["failure_reason"].str.startswith(
+        "TaskNotCovered: reference actor: checkpoint mikasa-long-native.pt has no reader for 'RememberColor5-Long-VLA-v0'").all()

@@ -95,6 +95,27 @@ def test_a_crashing_episode_becomes_a_row_and_the_run_goes_on(tmp_path):
     assert rows[rows["task"] == "cue"]["success"].all()
 
 
+def test_a_task_the_actor_cannot_play_is_announced_and_recorded_as_errors_without_rebuilding_the_simulator(tmp_path):
+    """An actor that says which tasks it plays (the reference actor: the tasks its reader was trained
+    on): the run is told before it starts, each other episode is an error row with the reason, and
+    the simulator is built once for the task, not once per episode. A task this machine cannot build
+    stays an infrastructure error."""
+    config = cfg(tmp_path, actor="toy-cue-only", tasks=("noassets", "crash", "cue"))
+    prepared = prepare(config)
+    assert prepared.notices == ("actor 'toy-cue-only': its cue reader covers cue; the 4 episodes of noassets, crash "
+                                "will not run, each is recorded with the reason (--tasks cue runs only those)",)
+    toy.ToyAdapter.made.clear()
+    summary = run(config, prepared=prepared)
+    rows = rows_of(summary).set_index(["task", "episode_index"]).sort_index()
+    crash = rows.loc["crash"]
+    assert (crash["status"] == "error").all() and (crash["steps"] == 0).all()
+    assert crash["failure_reason"].tolist() == ["TaskNotCovered: toy-cue-only plays 'cue', not 'crash'"] * 2
+    assert (rows.loc["noassets", "status"] == "infra_error").all()
+    assert rows.loc["cue", "success"].all()
+    assert toy.ToyAdapter.made.count("crash") == 1  # kept for the task's second episode
+    assert summary.errors == 2 and summary.infra_errors == 2
+
+
 def test_missing_assets_are_infrastructure_errors_excluded_from_rates(tmp_path):
     summary = run(cfg(tmp_path, tasks=("noassets", "cue")))
     rows = rows_of(summary)

@@ -14,7 +14,7 @@ import numpy as np
 
 from memarena.actor import ActorBase
 from memarena.episode import ActionSpec, EpisodeKey, Frame, StepResult
-from memarena.errors import AssetsMissing
+from memarena.errors import AssetsMissing, TaskNotCovered
 from memarena.memory import VideoContext
 from memarena.registry import ACTORS, MEMORY, SUITES
 from memarena.suites import MemoryConfig, ProtocolCard, SuiteSpec, TaskSpec
@@ -30,6 +30,7 @@ TOY_MEMORY = MemoryConfig("cam", ("wrist",), window_s=1.0, video_fps=10.0, contr
 
 class ToyAdapter:
     action_spec = ActionSpec(dim=1, control_mode="toy_choice", low=0.0, high=3.0)
+    made: list = []  # every task made, by any instance in this process
 
     def __init__(self, suite: SuiteSpec, **options):
         self.suite, self.task, self.makes = suite, None, 0
@@ -38,6 +39,7 @@ class ToyAdapter:
         if task == "noassets":
             raise AssetsMissing("toy asset pack", "set TOY_ASSETS")
         self.task, self.makes = task, self.makes + 1
+        ToyAdapter.made.append(task)
 
     def _frame(self) -> Frame:
         shade = 40 * (self.cue + 1) if self.step_i == 0 else 128
@@ -71,6 +73,20 @@ class CueOracle(ActorBase):
 
     def act(self, context, frame):
         return np.array([[frame.privileged["cue"]]], np.float32)
+
+
+class CueOnlyOracle(CueOracle):
+    """The oracle, for the ``cue`` task only: an actor that says which tasks it can play."""
+
+    name = "toy-cue-only"
+
+    @classmethod
+    def covered_tasks(cls, suite, actor_options):
+        return "its cue reader", ("cue",)
+
+    def check_task(self, task):
+        if task != "cue":
+            raise TaskNotCovered(f"toy-cue-only plays 'cue', not {task!r}")
 
 
 class Peeker(ActorBase):
@@ -110,4 +126,5 @@ if "toy" not in SUITES:
     SUITES.register("toy", SUITE, origin="tests")
     ACTORS.register("toy-oracle", CueOracle, origin="tests")
     ACTORS.register("toy-peeker", Peeker, origin="tests")
+    ACTORS.register("toy-cue-only", CueOnlyOracle, origin="tests")
     MEMORY.register("toy-last", LastFrameMemory, origin="tests")

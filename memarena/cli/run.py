@@ -146,6 +146,8 @@ def run(**given: Any) -> None:
                   TextColumn("success {task.fields[rate]}"), TextColumn("errors {task.fields[errs]}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as progress:
         prepared = prepare(cfg)
+        for notice in prepared.notices:
+            console.print(f"[yellow]note:[/] {notice}")
         shard = f" · shard {cfg.shard_id}/{cfg.num_shards}" if cfg.num_shards > 1 else ""
         bar = progress.add_task(f"{cfg.suite} · {cfg.policy} · {prepared.config.actor}{shard}", total=len(prepared.keys),
                                 completed=prepared.already_done, rate="–", errs="0")

@@ -50,6 +50,7 @@ class Prepared:
     todo: list[EpisodeKey]
     already_done: int
     keys: tuple[EpisodeKey, ...] = ()  # this shard's planned keys (the whole plan when unsharded)
+    notices: tuple[str, ...] = ()  # what the user should know before the run starts
 
     def __post_init__(self) -> None:
         if not self.keys:
@@ -184,7 +185,25 @@ def prepare(config: RunConfig, spec: SuiteSpec | None = None) -> Prepared:
         except OSError as exc:
             raise ResultsWriteError(run_dir, exc) from exc
     video.clean_stale(run_dir)
-    return Prepared(spec, config, plan, run_dir, config_hash, todo, len(keys) - len(todo), keys=tuple(keys))
+    return Prepared(spec, config, plan, run_dir, config_hash, todo, len(keys) - len(todo), keys=tuple(keys),
+                    notices=_coverage_notices(config, spec, todo))
+
+
+def _coverage_notices(config: RunConfig, spec: SuiteSpec, todo: list[EpisodeKey]) -> tuple[str, ...]:
+    """A notice naming the planned tasks the actor says it cannot play (``covered_tasks``)."""
+    covered_tasks = getattr(ACTORS.get(config.actor), "covered_tasks", None)
+    coverage = covered_tasks(spec, dict(config.actor_options)) if callable(covered_tasks) else None
+    if coverage is None:
+        return ()
+    what, covered = coverage
+    missing = [k for k in todo if k.task not in covered]
+    if not missing:
+        return ()
+    tasks = list(dict.fromkeys(k.task for k in missing))
+    runnable = [t.name for t in spec.card.tasks if t.name in covered]
+    hint = f"--tasks {','.join(runnable)} runs only those" if runnable else "no planned task is covered"
+    return (f"actor {config.actor!r}: {what} covers {', '.join(covered) or 'no task'}; the {len(missing)} episodes of "
+            f"{', '.join(tasks)} will not run, each is recorded with the reason ({hint})",)
 
 
 def _invocation(config: RunConfig, base_name: str) -> dict[str, Any]:

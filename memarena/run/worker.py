@@ -18,7 +18,7 @@ import numpy as np
 from memarena import provenance
 from memarena.demand import Demand
 from memarena.episode import EpisodeKey, Frame
-from memarena.errors import INFRASTRUCTURE_ERRORS
+from memarena.errors import INFRASTRUCTURE_ERRORS, TaskNotCovered
 from memarena.registry import ACTORS, MEMORY, load_object
 from memarena.run import interventions, overrides, results, video
 from memarena.run.loop import run_episode
@@ -107,6 +107,9 @@ class EpisodeWorker:
             row.status, row.success, row.failure_reason = results.STATUS_INFRA, False, f"{type(exc).__name__}: {exc}"
             row.termination_reason = "infra_error"
             self.adapter_task = None  # the task could not be made; try again on the next key
+        except TaskNotCovered as exc:  # nothing ran: the simulator is sound and is kept
+            row.status, row.success, row.failure_reason = results.STATUS_ERROR, False, f"{type(exc).__name__}: {exc}"
+            row.termination_reason = "error"
         except Exception as exc:  # noqa: BLE001 - any crash becomes a row; the run goes on
             row.status, row.success, row.failure_reason = results.STATUS_ERROR, False, f"{type(exc).__name__}: {exc}"
             row.termination_reason = "error"
@@ -145,7 +148,10 @@ class EpisodeWorker:
 
     def _episode(self, key: EpisodeKey, row: results.EpisodeRow) -> None:
         spec = self.p.spec
-        adapter = self._adapter_for(key.task)
+        adapter = self._adapter_for(key.task)  # first: a task this machine cannot build is an infrastructure error
+        check = getattr(self.actor, "check_task", None)
+        if callable(check):  # before the episode starts, so the simulator is kept for the task's next episode
+            check(key.task)
         memory = self.intervention.wrap(self.memory, key) if self.intervention else self.memory
         mem_view = _viewer(memory)
         act_view = _viewer(self.actor)

@@ -53,6 +53,7 @@ latents as ``false``, which re-encodes the whole context at every decision).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -62,7 +63,7 @@ from memarena.actor import ActorBase
 from memarena.checkpoints import has_shipped_readers, resolve_checkpoint, shipped_checkpoint
 from memarena.demand import RENDER_NONE, RenderRequest, cameras
 from memarena.episode import ActionSpec, EpisodeKey, Frame
-from memarena.errors import UsageError
+from memarena.errors import TaskNotCovered, UsageError
 from memarena.memory import MemoryContext
 from memarena.reference.latents import LatentSpec, family_of, latent_for
 from memarena.suites import memory_config_hash
@@ -220,7 +221,7 @@ class ReferenceActor(ActorBase):
     def _load(self, checkpoint: str | None, memory: str | None) -> None:
         from memarena.reference.train import load
 
-        path = resolve_checkpoint(checkpoint) if checkpoint else shipped_checkpoint(self.suite.name, memory or "native")
+        path = _checkpoint_path(self.suite.name, checkpoint, memory)
         if not path.exists():
             raise UsageError(f"reference actor: no checkpoint {path}; train one with `memarena train --memory "
                              f"{memory or 'native'} --data DIR --output {path}` (docs/reference.md)")
@@ -264,12 +265,30 @@ class ReferenceActor(ActorBase):
             out["memory_options"] = {"checkpoint": str(given) if given else path.name}
         return out
 
+    @classmethod
+    def covered_tasks(cls, suite: Any, actor_options: Mapping[str, Any]) -> tuple[str, tuple[str, ...]] | None:
+        """The tasks the run's reader was trained on (its checkpoint's ``tasks``), as ``(name of the
+        checkpoint, tasks)``; None where the run reads no checkpoint it names (the true latent, or a
+        reader chosen at the first decision) or the file is missing (the actor says so when built)."""
+        if str(actor_options.get("latent", "read")) != "read" or not (actor_options.get("checkpoint") or actor_options.get("memory")):
+            return None
+        path = _checkpoint_path(suite.name, actor_options.get("checkpoint"), actor_options.get("memory"))
+        if not path.exists():
+            return None
+        import torch
+
+        return path.name, tuple(torch.load(path, map_location="cpu", weights_only=True).get("tasks", ()))
+
+    def check_task(self, task: str) -> None:
+        """Raises :class:`TaskNotCovered` where the loaded reader was not trained on ``task``."""
+        if self.loaded is not None and task not in self.loaded.meta["tasks"]:
+            raise TaskNotCovered(f"reference actor: checkpoint {self.loaded.path.name} has no reader for {task!r} "
+                                 f"(trained on {', '.join(self.loaded.meta['tasks'])})")
+
     def reset(self, key: EpisodeKey, instruction: str, action_spec: ActionSpec) -> None:
         super().reset(key, instruction, action_spec)
         self.spec = latent_for(key.task)
-        if self.loaded is not None and key.task not in self.loaded.meta["tasks"]:
-            raise UsageError(f"reference actor: checkpoint {self.loaded.path.name} has no reader for {key.task!r} "
-                             f"(trained on {', '.join(self.loaded.meta['tasks'])})")
+        self.check_task(key.task)
         self.executor.reset(key, instruction, action_spec)
         if self.stream is not None:
             self.stream.reset()
@@ -307,8 +326,7 @@ class ReferenceActor(ActorBase):
 
         if self.loaded is None:
             self._load(None, self.memory_name or KIND_TO_MEMORY.get(context.kind, "native"))
-            if self.key.task not in self.loaded.meta["tasks"]:
-                raise UsageError(f"reference actor: checkpoint {self.loaded.path.name} has no reader for {self.key.task!r}")
+            self.check_task(self.key.task)
         if self.stream is not None:
             return self.stream.predict(context, self.spec.head, self.spec.n or None, self.spec)
         item = reader_mod.featurize(context)
@@ -336,3 +354,8 @@ class ReferenceActor(ActorBase):
         # the ceiling (latent="true") also takes its latent at decisions only, as the reader does
         self._count_answer(frame.privileged, self.last_latent, new_read=False)
         return self.executor.act(frame.privileged, self.last_latent, new_read=False)
+
+
+def _checkpoint_path(suite: str, checkpoint: str | None, memory: str | None) -> Path:
+    """The reader checkpoint a run reads: the one given, else the suite's shipped one for ``memory``."""
+    return resolve_checkpoint(checkpoint) if checkpoint else shipped_checkpoint(suite, memory or "native")
