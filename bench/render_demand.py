@@ -16,14 +16,22 @@ Cases (each runs the same episode keys in both modes):
 Each mode has its own :class:`~memarena.run.worker.EpisodeWorker` (its own simulator, built before
 timing). Episodes run in ABBA order (demand, all, all, demand per round) and their wall times are
 summed, so load drift biases neither side; the load average before and after is printed. Rows are
-compared column by column: a ratio is only meaningful if the rows are identical.
+compared column by column: a ratio is only meaningful if the rows are identical. Each case runs in
+its own process.
+
+For every case the bench also prints the **render bound**: the demand run's actions and render
+requests (recorded in its first pass) replayed on a bare adapter, against the same actions with
+everything rendered, ABBA. No memory, actor or runner runs, so this is the most demand rendering can
+give on those episodes with this renderer; the runner's ratio can approach it, not pass it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,8 +41,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from memarena.demand import RENDER_NONE, cameras  # noqa: E402
-from memarena.registry import SUITES, register_actor, register_suite  # noqa: E402
+from mikasa_overhead import Trace, recording  # noqa: E402
+
+from memarena.demand import RENDER_ALL, RENDER_NONE, cameras  # noqa: E402
+from memarena.registry import SUITES, load_object, register_actor, register_suite  # noqa: E402
 from memarena.run.config import RunConfig  # noqa: E402
 from memarena.run.prepare import prepare  # noqa: E402
 from memarena.run.worker import EpisodeWorker  # noqa: E402
@@ -82,6 +92,28 @@ def case_config(case: str, out: str, libero_steps: int = 100) -> RunConfig:
     raise SystemExit(f"unknown case {case!r}")
 
 
+def render_bound(suite: str, task: str, keys: list, trace: Trace) -> tuple[float, float]:
+    """Seconds of a bare adapter of ``suite`` stepping the recorded episodes ``trace`` with their
+    recorded requests (``demand``) and with everything rendered (``all``), ABBA per key."""
+    spec = SUITES.get(suite)
+    adapter = load_object(spec.adapter)(spec, **spec.adapter_options)
+    adapter.make(task)
+    adapter.reset(keys[0])  # the first reset captures every camera once (the placeholders' shapes)
+    seconds = {"demand": 0.0, "all": 0.0}
+    try:
+        for key in keys:
+            first, plan = trace[key.episode_index]
+            for mode in ("demand", "all", "all", "demand"):
+                t0 = time.perf_counter()
+                adapter.reset(key, render=first if mode == "demand" else RENDER_ALL)
+                for action, request in plan:
+                    adapter.step(adapter.action_spec.validate(action), render=request if mode == "demand" else RENDER_ALL)
+                seconds[mode] += time.perf_counter() - t0
+    finally:
+        adapter.close()
+    return seconds["demand"], seconds["all"]
+
+
 def measure(case: str, episodes: int, rounds: int, libero_steps: int = 100) -> None:
     with tempfile.TemporaryDirectory() as out:
         base = case_config(case, out, libero_steps)
@@ -90,17 +122,21 @@ def measure(case: str, episodes: int, rounds: int, libero_steps: int = 100) -> N
             prepared = prepare(dataclasses.replace(base, render=mode, episodes=episodes, workers=1, run_name=mode))
             workers[mode] = EpisodeWorker(prepared)
         keys = list(workers["demand"].p.todo)
+        adapter_class = load_object(workers["demand"].p.spec.adapter)
         for w in workers.values():  # build the simulators before timing
             w._adapter_for(keys[0].task)
         load0 = os.getloadavg()[0]
         seconds = {"demand": 0.0, "all": 0.0}
         steps = {"demand": 0, "all": 0}
         rows = {"demand": {}, "all": {}}
+        trace: Trace = {}
         for _ in range(rounds):
             for key in keys:
                 for mode in ("demand", "all", "all", "demand"):
+                    record = mode == "demand" and key.episode_index not in trace
                     t0 = time.perf_counter()
-                    row = workers[mode].run(key)
+                    with recording(trace, adapter_class) if record else contextlib.nullcontext():
+                        row = workers[mode].run(key)
                     seconds[mode] += time.perf_counter() - t0
                     steps[mode] += row.steps
                     rows[mode][key.id] = row
@@ -115,6 +151,10 @@ def measure(case: str, episodes: int, rounds: int, libero_steps: int = 100) -> N
     for mode in ("all", "demand"):
         print(f"{mode:<8}{steps[mode]:>8}{seconds[mode]:>10.2f}{steps[mode] / seconds[mode]:>10.2f}")
     print(f"demand / all speed-up: {seconds['all'] / seconds['demand']:.2f}x")
+    if trace:
+        demand_s, all_s = render_bound(base.suite, keys[0].task, keys, trace)
+        print(f"render bound (the demand run's actions and requests on a bare adapter, against everything rendered): "
+              f"{all_s / demand_s:.2f}x ({all_s:.2f} s / {demand_s:.2f} s)")
 
 
 def main() -> None:
@@ -125,8 +165,14 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1, help="ABBA rounds (each runs every key twice per mode)")
     ap.add_argument("--libero-steps", type=int, default=100, help="step limit of the LIBERO case's episodes")
     args = ap.parse_args()
+    if len(args.case) == 1:
+        measure(args.case[0], args.episodes, args.rounds, args.libero_steps)
+        return
+    # one process per case, so no case runs beside an earlier case's simulators: all three cases in
+    # one process once gave the LIBERO case 1.9x against 3.1x on its own (cause not isolated)
     for case in args.case:
-        measure(case, args.episodes, args.rounds, args.libero_steps)
+        subprocess.run([sys.executable, __file__, "--case", case, "--episodes", str(args.episodes), "--rounds",
+                        str(args.rounds), "--libero-steps", str(args.libero_steps)], check=True)
 
 
 if __name__ == "__main__":

@@ -59,6 +59,67 @@ def test_one_and_two_workers_give_identical_rows(tmp_path):
     assert len(one) == 8 and one[COLS].values.tolist() == two[COLS].values.tolist()
 
 
+def test_a_worker_keeps_to_the_task_its_simulator_holds():
+    """Each change of task builds a simulator: a worker takes its own task's next key, else a task
+    nobody holds, else helps with the task that has the most keys left; a task's keys keep their order."""
+    from collections import deque
+
+    from memarena.episode import EpisodeKey
+    from memarena.run.scheduler import next_key
+
+    pending = deque(EpisodeKey("s", t, i, i) for t, n in (("a", 3), ("b", 2), ("c", 4)) for i in range(n))
+    take = lambda task, claimed=(): (lambda k: (k.task, k.episode_index))(next_key(pending, task, set(claimed)))  # noqa: E731
+    assert take(None) == ("a", 0)  # a new worker: the first task
+    assert take(None, {"a"}) == ("b", 0)  # a second one: a task nobody holds
+    assert take("a", {"b"}) == ("a", 1) and take("a", {"b"}) == ("a", 2)
+    assert take("a", {"b"}) == ("c", 0)  # its task is done: the untouched one
+    assert take("b", {"c"}) == ("b", 1)
+    assert take("b", {"c"}) == ("c", 1)  # every task is held: help with the one with most keys left
+    assert [take("c") for _ in range(2)] == [("c", 2), ("c", 3)] and not pending
+
+
+class _InstantTransport:
+    """Workers that are ready at once and finish one episode per poll, each: the hand-out order alone."""
+
+    start_timeout_s = None
+
+    def __init__(self):
+        self.sent: list[tuple[int, str]] = []  # (worker, task) per hand-out
+        self.spawned = 0
+
+    def spawn(self):
+        from memarena.run.scheduler import Slot
+
+        self.spawned += 1
+        return Slot(handle=self.spawned - 1)
+
+    def send(self, slot, key):
+        self.sent.append((slot.handle, key.task))
+        return True
+
+    def poll(self, slots, timeout_s):
+        return [(s, ("row", "ok", True) if s.ready else ("ready", "")) for s in slots if not s.ready or s.key is not None]
+
+    def kill(self, slot):
+        pass
+
+    def close(self, slots, graceful):
+        pass
+
+
+def test_two_workers_build_each_task_once_plus_one_switch(tmp_path):
+    """Handed out in plan order, both workers built both tasks (4 simulators); keeping to their own
+    tasks, they build 3: one each, and one to help with the task that has keys left."""
+    from memarena.run.scheduler import schedule
+
+    transport = _InstantTransport()
+    events = list(schedule(prepare(cfg(tmp_path, tasks=("cue", "sleepy"), workers=2)), transport))
+    assert len(events) == 10 and len(transport.sent) == 10
+    builds = {w: [t for i, t in enumerate(tasks) if i == 0 or tasks[i - 1] != t]
+              for w in (0, 1) for tasks in [[t for h, t in transport.sent if h == w]]}
+    assert builds == {0: ["cue", "sleepy"], 1: ["sleepy"]}
+
+
 def test_unhashed_execution_options_keep_the_run_directory(tmp_path):
     a = prepare(cfg(tmp_path))
     b = prepare(cfg(tmp_path, workers=2, backend="ray", retries=5, record_video="all", resume=True))

@@ -3,7 +3,8 @@
 A :class:`Transport` reaches the workers (spawned processes for the local pool, Ray actors for
 ``--backend ray``); the scheduler does the rest the same way for both:
 
-* every worker owns one simulator and runs one key at a time; a ready worker gets the next key;
+* every worker owns one simulator and runs one key at a time; a ready worker gets the next key of
+  the task its simulator holds, so each worker builds few simulators (:func:`next_key`);
 * a worker that dies mid-episode (SIGKILL, the OOM killer, a segfaulting simulator, a lost node) is
   replaced and its episode runs again, up to ``RunConfig.retries`` times; after that the episode is
   written as an ``error`` row (``termination_reason="worker_died"``, or ``"timeout"`` when every
@@ -64,6 +65,7 @@ class Slot:
     dead: bool = False
     sent_at: float = 0.0  # monotonic time the current key was handed out (for the episode timeout)
     sent_wall: float = 0.0  # wall-clock time of the hand-out (compared with a row file's mtime)
+    task: str | None = None  # the task of the last key handed out: the one its simulator holds
 
 
 class Transport(Protocol):
@@ -157,6 +159,21 @@ def _existing_row(prepared: Prepared, key: EpisodeKey, written_after: float) -> 
         return None
 
 
+def next_key(pending: collections.deque[EpisodeKey], task: str | None, claimed: set[str]) -> EpisodeKey:
+    """Takes from ``pending`` the next key for a worker whose simulator holds ``task``: that task's
+    next key; else the first key of a task no other worker holds (``claimed``); else the first key
+    of the task with the most keys left. A worker changes task only when it must, since each change
+    builds a simulator (5-10 s for MIKASA, more for LIBERO); keys of one task keep their order. Rows
+    do not depend on which worker runs a key."""
+    left = collections.Counter(k.task for k in pending)
+    if task not in left:
+        free = next((k.task for k in pending if k.task not in claimed), None)
+        task = free if free is not None else max(left, key=left.__getitem__)  # ties: the first in plan order
+    key = next(k for k in pending if k.task == task)
+    pending.remove(key)
+    return key
+
+
 def schedule(prepared: Prepared, transport: Transport) -> Iterator[Event]:
     """Runs ``prepared.todo`` on ``min(workers, len(todo))`` workers of ``transport``."""
     n = min(prepared.config.workers, len(prepared.todo))
@@ -200,10 +217,11 @@ def schedule(prepared: Prepared, transport: Transport) -> Iterator[Event]:
                 raise WorkerFailed(transport.start_timeout_message())
             for slot in slots:  # hand out work
                 if slot.ready and not slot.dead and slot.key is None and pending:
-                    key = pending.popleft()
+                    claimed = {s.task for s in slots if s is not slot and not s.dead and s.task is not None}
+                    key = next_key(pending, slot.task, claimed)
                     slot.sent_at, slot.sent_wall = time.monotonic(), time.time()
                     if transport.send(slot, key):
-                        slot.key = key
+                        slot.key, slot.task = key, key.task
                     else:
                         pending.appendleft(key)  # never started: not an attempt
             for slot, msg in transport.poll([s for s in slots if not s.dead], timeout_s=1.0):
