@@ -490,7 +490,22 @@ def test_a_report_of_local_comparison_runs_scores_them_on_the_answers_their_rows
     assert "| interface | RememberColor3 | mean |" in local  # the stored probe's other tasks were not run here
     assert "#### Which tasks count (reproduced runs)" in local
     assert "| RememberColor3 | first answer | 33 | 20 [8, 42] (n=20) | 100 [84, 100] (n=20) | yes |" in local
-    assert "| native | 95 [76, 99] (n=20) |" in local  # 19 of its 20 successes on the first answer
+    assert "| native | 95 [76, 99] (n=20) | – |" in local  # 19 of 20 on the first answer; no probe of its reader
+
+
+def test_reproduced_comparison_runs_show_the_probe_of_the_reader_they_used_only(tmp_path):
+    """The stored probe measured the shipped readers: a local run of the shipped native reader shows
+    its probe accuracy, a run of another checkpoint shows none."""
+    from memarena.report import comparison
+
+    rows, probe = comparison.load_stored(comparison.COMPARISON_DIR)
+    native = rows[(rows["policy"] == "native") & (rows["task"] == "RememberColor3-VLA-v0")]
+    mine = comparison.probe_of(native, probe)
+    assert set(zip(mine["memory"], mine["task"])) == {("native", "RememberColor3-VLA-v0")}
+    assert mine["accuracy"].notna().all()
+    other = comparison.probe_of(native.assign(checkpoint_sha256="f" * 64), probe)
+    assert len(other) == len(mine) and other["accuracy"].isna().all()
+    assert other["chance"].tolist() == mine["chance"].tolist()  # the task's chance rate stays
 
 
 def test_the_stored_long_comparison_counts_rememberColor3_long_on_first_answers():

@@ -119,6 +119,23 @@ def _first_answer(g: pd.DataFrame) -> dict:
     return _rate(int((g["success"].astype(bool) & (changes == 0)).sum()), len(g), "first_")
 
 
+def probe_of(rows: pd.DataFrame, probe: pd.DataFrame) -> pd.DataFrame:
+    """The probe rows for the (interface, task) pairs of the run ``rows``, with the accuracies kept
+    only where the runs read the probed checkpoint (a probe row names it by the first 16 hex digits
+    of its SHA-256): a run with another reader shows no probe accuracy of the shipped one, and
+    keeps the task's chance rate."""
+    if probe.empty or "checkpoint_sha256" not in probe:
+        return probe.iloc[0:0]
+    ok = rows.assign(interface=rows.apply(label, axis=1), sha=rows["checkpoint_sha256"].fillna("").astype(str).str[:16])
+    ran = set(zip(ok["interface"], ok["task"]))
+    used = set(zip(ok["interface"], ok["task"], ok["sha"]))
+    pairs = list(zip(probe["memory"], probe["task"], probe["checkpoint_sha256"].fillna("").astype(str).str[:16]))
+    out = probe[[(m, t) in ran for m, t, _ in pairs]].copy()
+    other = [(m, t, c) not in used for m, t, c in pairs if (m, t) in ran]
+    out.loc[other, [c for c in ("accuracy", "episode_accuracy", "rmse", "n_episodes", "n_reads") if c in out]] = float("nan")
+    return out
+
+
 def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> pd.DataFrame:
     """One row per (interface, task) plus a ``mean`` task per interface.
 

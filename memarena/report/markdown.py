@@ -119,9 +119,7 @@ def comparison_markdown(rows: pd.DataFrame) -> str:
         stored, probe = comparison.load_stored(store) if (store / "runs.csv").exists() else (None, None)
         section = []
         if not local.empty:
-            # the stored probe, for the tasks run here: a task nobody ran here gets no column
-            mine = None if probe is None else probe[probe["task"].isin(set(local["task"]))]
-            table = comparison.comparison_table(local, mine)
+            table = comparison.comparison_table(local, None if probe is None else comparison.probe_of(local, probe))
             section.append("\n### Reproduced runs in this report\n\n" + comparison.to_markdown(table) + "\n")
             checks = comparison.checks_markdown(table)
             if checks:
