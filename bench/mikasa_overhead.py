@@ -64,6 +64,19 @@ def recording(trace: Trace, adapter_class: type = MikasaAdapter):
         adapter_class.reset, adapter_class.step = reset, step
 
 
+def replay(adapter, key, first: RenderRequest, plan: list[tuple[np.ndarray, RenderRequest]]) -> int:
+    """Resets ``adapter`` to ``key`` with request ``first``, steps ``plan``'s (action, request) pairs
+    until the episode ends; returns the steps taken."""
+    adapter.reset(key, render=first)
+    n = 0
+    for action, request in plan:
+        result = adapter.step(adapter.action_spec.validate(action), render=request)
+        n += 1
+        if result.success or result.terminated or result.truncated:
+            break
+    return n
+
+
 def bare_loop(suite: str, task: str, episodes: int, bare: str = "replay", trace: Trace | None = None) -> tuple[int, float]:
     """(steps, seconds) over episodes 1..episodes (episode 0 warms up): the runner's ``trace`` replayed,
     or zero actions."""
@@ -81,13 +94,7 @@ def bare_loop(suite: str, task: str, episodes: int, bare: str = "replay", trace:
             else:
                 first, plan = ZERO_RENDER[bare], [(zero, ZERO_RENDER[bare])] * limit
             t0 = time.perf_counter()
-            adapter.reset(card.key(task, i), render=first)
-            n = 0
-            for action, request in plan:
-                result = adapter.step(adapter.action_spec.validate(action), render=request)
-                n += 1
-                if result.success or result.terminated or result.truncated:
-                    break
+            n = replay(adapter, card.key(task, i), first, plan)
             if i > 0:
                 steps, seconds = steps + n, seconds + time.perf_counter() - t0
     finally:

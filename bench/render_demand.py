@@ -41,7 +41,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from mikasa_overhead import Trace, recording  # noqa: E402
+from mikasa_overhead import Trace, recording, replay  # noqa: E402
 
 from memarena.demand import RENDER_ALL, RENDER_NONE, cameras  # noqa: E402
 from memarena.registry import SUITES, load_object, register_actor, register_suite  # noqa: E402
@@ -103,11 +103,10 @@ def render_bound(suite: str, task: str, keys: list, trace: Trace) -> tuple[float
     try:
         for key in keys:
             first, plan = trace[key.episode_index]
+            everything = [(action, RENDER_ALL) for action, _ in plan]
             for mode in ("demand", "all", "all", "demand"):
                 t0 = time.perf_counter()
-                adapter.reset(key, render=first if mode == "demand" else RENDER_ALL)
-                for action, request in plan:
-                    adapter.step(adapter.action_spec.validate(action), render=request if mode == "demand" else RENDER_ALL)
+                replay(adapter, key, first, plan) if mode == "demand" else replay(adapter, key, RENDER_ALL, everything)
                 seconds[mode] += time.perf_counter() - t0
     finally:
         adapter.close()

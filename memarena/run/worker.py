@@ -107,14 +107,12 @@ class EpisodeWorker:
             row.status, row.success, row.failure_reason = results.STATUS_INFRA, False, f"{type(exc).__name__}: {exc}"
             row.termination_reason = "infra_error"
             self.adapter_task = None  # the task could not be made; try again on the next key
-        except TaskNotCovered as exc:  # nothing ran: the simulator is sound and is kept
-            row.status, row.success, row.failure_reason = results.STATUS_ERROR, False, f"{type(exc).__name__}: {exc}"
-            row.termination_reason = "error"
         except Exception as exc:  # noqa: BLE001 - any crash becomes a row; the run goes on
             row.status, row.success, row.failure_reason = results.STATUS_ERROR, False, f"{type(exc).__name__}: {exc}"
             row.termination_reason = "error"
-            row.info = json.dumps({"traceback": traceback.format_exc(limit=8)[-4000:]})
-            self._drop_adapter()
+            if not isinstance(exc, TaskNotCovered):  # that one ran nothing: the simulator is sound and is kept
+                row.info = json.dumps({"traceback": traceback.format_exc(limit=8)[-4000:]})
+                self._drop_adapter()
         finally:
             self._finish_video(key, row)
         row.wall_time_s = time.perf_counter() - t0
