@@ -102,7 +102,9 @@ class MemoryInterface(Protocol):
     simulator yields (several per step where a suite returns several); ``read`` is called at each
     decision with the current frame; ``nbytes`` is the resident size in bytes, logged per episode.
     A memory that needs ground truth (``symbolic-gt``) sets ``reads_privileged = True``; every
-    other memory receives frames with ``privileged`` emptied.
+    other memory receives frames with ``privileged`` emptied. A memory whose ``read`` changes what
+    it holds (the recurrent state advances at each read) may set ``stateful = True``: training and
+    probing then replay its reads on the run's decision schedule only (every ``n_e`` steps).
     """
 
     name: str

@@ -34,6 +34,9 @@ class MemoryBase:
 
     name = ""
     reads_privileged = False
+    # a read that changes the memory (the recurrent state advances): replays of recorded episodes must
+    # read it on the run's decision schedule, not at every step (memarena.reference.train.read_frames)
+    stateful = False
     context_kind = ""
     resolution: Any = "production"
 

@@ -57,32 +57,39 @@ class RecurrentCell(nn.Module):
         b, m = frames.shape[:2]
         if m == 0:
             return state
-        tokens = frame_tokens(self.encoder, frames, ages_s, self.dim).reshape(b, m, self.n_state, self.dim)
+        return self.update(state, frame_tokens(self.encoder, frames, ages_s, self.dim).reshape(b, m, self.n_state, self.dim), mask)
+
+    def update(self, state: torch.Tensor, tokens: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """One update from already encoded frames: ``tokens (B, M, 16, d)`` (features plus age
+        embedding, as :func:`frame_tokens` makes them), ``mask (B, M)`` (False: padding)."""
+        b, m = tokens.shape[:2]
+        if m == 0:
+            return state
         w = torch.ones(b, m) if mask is None else mask.float()
         x = (tokens * w[:, :, None, None]).sum(1) / w.sum(1).clamp(min=1.0)[:, None, None]
         h = self.gru(self.norm_in(x).reshape(b * self.n_state, self.dim), state.reshape(b * self.n_state, self.dim))
         return h.reshape(b, self.n_state, self.dim)
 
 
-Decision = tuple[torch.Tensor, torch.Tensor]  # frames (B, M, 3, 64, 64), ages (B, M)
-
-
-def tbptt_segments(cell: RecurrentCell, decisions: Sequence[Decision], window: int = 4,
-                   state: torch.Tensor | None = None) -> Iterator[list[torch.Tensor]]:
+def tbptt_segments(cell: RecurrentCell, decisions: Sequence[tuple[torch.Tensor, ...]], window: int = 4,
+                   state: torch.Tensor | None = None, step=None) -> Iterator[list[torch.Tensor]]:
     """Unrolls ``cell`` over ``decisions``, yielding the states of each run of ``window`` decisions.
 
-    The state entering every segment is detached from the previous one, so a loss on a segment's
-    states back-propagates through its own ``window`` decisions only. Lazy: the caller may
-    ``loss.backward(); optimizer.step()`` between segments (standard truncated BPTT).
+    A decision is the inputs of one update, ``step(state, *decision)``: by default ``cell`` itself
+    with ``(frames, ages)``; ``step=cell.update`` takes ``(tokens, mask)``. The state entering every
+    segment is detached from the previous one, so a loss on a segment's states back-propagates
+    through its own ``window`` decisions only. Lazy: the caller may ``loss.backward();
+    optimizer.step()`` between segments (standard truncated BPTT).
     """
     if window < 1:
         raise ValueError("window must be >= 1")
+    step = cell if step is None else step
     s = cell.initial(decisions[0][0].shape[0] if decisions else 1) if state is None else state
     for start in range(0, len(decisions), window):
         s = s.detach()
         states = []
-        for frames, ages in decisions[start : start + window]:
-            s = cell(s, frames, ages)
+        for inputs in decisions[start : start + window]:
+            s = step(s, *inputs)
             states.append(s)
         yield states
 
@@ -92,6 +99,7 @@ class RecurrentMemory(LearnedMemory):
 
     name = "recurrent"
     reads_privileged = False
+    stateful = True  # each read advances the state: replays read it at decisions only
     context_kind = "state"
 
     def __init__(self, dim: int = 64, n_state: int = 16, max_new_frames: int = 16, seed: int = 0,

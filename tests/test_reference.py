@@ -215,6 +215,77 @@ def test_training_replay_matches_memory_read_for_learned_interfaces(tmp_path):
         assert module.training  # training goes on in training mode (batch statistics), not in the memory's eval mode
 
 
+class _RecordedAdapter:
+    """Plays a recorded episode's frames back through the real episode loop (whatever the actions)."""
+
+    renders_on_demand = False
+    action_spec = ActionSpec(7, "pd_ee_delta_pose")
+
+    def __init__(self, frames):
+        self.frames, self.i = frames, 0
+
+    def reset(self, key):
+        self.i = 0
+        return [self.frames[0]], "instruction"
+
+    def step(self, action):
+        from memarena.episode import StepResult
+
+        self.i += 1
+        return StepResult(frames=[self.frames[self.i]])
+
+
+def test_a_stateful_memory_is_replayed_on_the_runs_decision_schedule_and_reads_what_a_run_reads(tmp_path):
+    """The recurrent state advances at every read, so training and probing read it where a run does:
+    at the decisions every n_e steps, with the closed-loop executor in between. The states the replay
+    gives there equal the states of the real episode loop driving the same memory, and differ from
+    a replay that reads at every step."""
+    from memarena.reference.collect import load_episode
+    from memarena.reference.train import episode_frames, make_memory, replay
+    from memarena.run.loop import run_episode
+
+    cfg = SUITES.get("mikasa").memory
+    _synthetic_episode(tmp_path / "e.npz", 1, 7, n_frames=20)
+    ep = load_episode(tmp_path / "e.npz")
+    ctxs = replay(make_memory("recurrent"), ep, cfg)
+    read = [i for i, c in enumerate(ctxs) if c is not None]
+    assert read == [0, 8, 16] and cfg.execute_steps == 8
+    assert all(c is not None for c in replay(make_memory("native"), ep, cfg))  # a read of native changes nothing
+
+    memory, states = make_memory("recurrent"), []
+    frames = episode_frames(ep, privileged=False)
+    memory.reset("instruction", cfg)
+
+    def decide(current):
+        states.append(memory.read(current).state)
+        return np.zeros((1, 7), np.float32)
+
+    run_episode(_RecordedAdapter(frames), EpisodeKey("mikasa", TASK, 0, 7), max_steps=len(frames) - 1, success_rule="once",
+                execute_steps=cfg.execute_steps, start=lambda fs, _: [memory.write(f) for f in fs], decide=decide,
+                observe=lambda fs: [memory.write(f) for f in fs], follow=lambda current: np.zeros(7, np.float32))
+    assert len(states) == 3
+    for mine, run_state in zip([ctxs[i].state for i in read], states, strict=True):
+        np.testing.assert_array_equal(mine, run_state)
+    every = make_memory("recurrent")
+    every.reset("instruction", cfg)
+    for f in frames[:9]:  # reading at every step feeds the state one frame at a time instead of eight
+        every.write(f)
+        last = every.read(f).state
+    assert not np.allclose(last, states[1], atol=1e-4)
+
+
+def test_each_recurrent_update_reads_the_samples_since_the_previous_decision_then_its_own_frame():
+    """The long-horizon layout: samples every 10 steps, decisions every 8 (recordings keep both)."""
+    from memarena.reference.train import Episode, update_inputs
+
+    steps = np.asarray(sorted(set(range(0, 81, 10)) | set(range(0, 81, 8))))
+    ep = Episode(TASK, latent_for(TASK), np.zeros(len(steps)), [], length=len(steps), sample=steps % 10 == 0,
+                 decisions=np.flatnonzero(steps % 8 == 0))
+    got = [[int(steps[j]) for j in ins] for ins in update_inputs(ep)]
+    assert got == [[0], [8], [10, 16], [20, 24], [30, 32], [40], [48], [50, 56], [60, 64], [70, 72], [80]]
+    assert [[int(steps[j]) for j in ins] for ins in update_inputs(ep, max_new_frames=1)] == [[int(s)] for s in steps[steps % 8 == 0]]
+
+
 def test_masked_training_spans_lie_after_the_cue_and_depend_on_seed_and_episode_only(tmp_path):
     from memarena.reference.collect import load_episode
     from memarena.reference.train import evidence_free_steps, mask_spans

@@ -74,13 +74,22 @@ def probe_rows(data: Path, suite: str = "mikasa", interfaces: tuple[str, ...] = 
 
 
 def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: int, probe_data: Path, directory: Path,
-              output: Path = Path("results/runs"), mechanisms: bool = False, log=print) -> None:
+              output: Path = Path("results/runs"), mechanisms: bool = False, keep: bool = False, log=print) -> None:
     """Runs (or resumes) the rows, probes the shipped readers on ``probe_data`` and writes the stored
-    comparison under ``directory`` (with the mechanism tables when ``mechanisms``)."""
+    comparison under ``directory`` (with the mechanism tables when ``mechanisms``).
+
+    ``keep=True`` runs only ``labels`` and keeps the other rows' stored runs (``runs.csv``): for a
+    change that moves one interface alone, such as a retrained reader. Probes and mechanism tables
+    are recomputed for every interface either way; those of unchanged readers come out as stored.
+    """
     from memarena.run.results import load_runs
 
     dirs = run_rows(labels, tasks, episodes, output, suite, log=log)
     rows = load_runs(dirs).rows
+    if keep and (Path(directory) / "runs.csv").exists():
+        rows = rows.assign(answer_changes=rows["info"].map(answer_changes)).drop(columns="info")
+        stored = pd.read_csv(Path(directory) / "runs.csv")
+        rows = pd.concat([stored[~stored["run_id"].isin(set(rows["run_id"]))], rows], ignore_index=True)
     store(rows, probe_rows(Path(probe_data), suite), directory)
     if mechanisms:
         from memarena.reference.mechanism import measure

@@ -1,8 +1,10 @@
 """``memarena probe``: how well a trained reader reads the latent through a memory interface, on held-out
 recorded episodes, with and without history interventions. No simulator, no motion.
 
-Each held-out episode is replayed through the interface exactly as a run drives it (``write`` every
-frame, ``read`` every step; privileged state only for memories that declare ``reads_privileged``),
+Each held-out episode is replayed through the interface as a run drives it (``write`` every frame,
+``read`` every step, or at the run's decisions alone for a ``stateful`` memory such as the recurrent
+state: :func:`memarena.reference.train.read_frames`; privileged state only for memories that declare
+``reads_privileged``),
 optionally wrapped by an intervention (``memarena.run.interventions.parse(spec).wrap(memory, key)``),
 and the reader's read at every *query step* (:func:`memarena.reference.train.query_steps`: the cue is out of
 view, or the ball has been seen moving) is compared with the true latent.
@@ -105,6 +107,7 @@ def reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | s
         key = EpisodeKey(spec_suite.name, task, int(ep["meta"]["episode_index"]), int(ep["meta"]["seed"]))
         ctxs = replay(mem, ep, spec_suite.memory, wrap=wrap, key=key)
         q = steps(ep, spec)
+        q = np.asarray([i for i in q if ctxs[i] is not None], np.int64)  # a stateful memory is read at decisions only
         if wrap is not None:  # a history edit: decisions whose current frame is itself edited are not history reads
             spans = [(e.start_s, e.end_s) for e in wrap.edits if hasattr(e, "start_s")]
             q = np.asarray([i for i in q if not any(a <= float(ep["t"][i]) < b for a, b in spans)], np.int64)

@@ -1,10 +1,13 @@
 """``memarena train``: train the reference reader (and the interface's own learned parts) on recorded episodes.
 
 No simulator: each recorded episode (:mod:`memarena.reference.collect`) is replayed through the memory
-interface exactly as the runner drives it when the actor decides every step (the reference actor
-returns one action per decision): ``write`` every frame, ``read`` at every step, privileged state
-stripped unless the memory declares ``reads_privileged``. The context each read returns is the
-training input; the target is the task's latent (:mod:`memarena.reference.latents`) at that step.
+interface as the runner drives it: ``write`` every frame, privileged state stripped unless the
+memory declares ``reads_privileged``, and a ``read`` at every step (:func:`read_frames`). For a
+memory whose read changes nothing, a read at step ``t`` is the same whatever was read before, so
+the run's decisions (every ``n_e`` steps) are a subset of these reads. A ``stateful`` memory (the
+recurrent state, which advances at each read) is read on the run's schedule only, at the
+decisions. The context each read returns is the training input; the target is the task's latent
+(:mod:`memarena.reference.latents`) at that step.
 
 Learned interfaces train jointly with the reader, end to end:
 
@@ -12,9 +15,11 @@ Learned interfaces train jointly with the reader, end to end:
   same inputs the memory holds (every grid frame of the episode so far plus the current one, with
   their ages); before training, :func:`check_replay` asserts that this path gives the tokens
   ``memory.read`` gives (eval mode), so what is trained is what runs;
-* ``recurrent``: the cell is unrolled over the episode's decisions (one new frame per decision)
-  with :func:`memarena.policies.recurrent.tbptt_segments` (truncated BPTT over 4 decisions),
-  checked against ``memory.read`` the same way.
+* ``recurrent``: the cell is unrolled over the episode's decisions, every ``n_e`` steps as a run
+  makes them, each update reading what :meth:`RecurrentMemory.new_frames` gives it (the samples
+  since the previous decision and the decision's own frame, with their ages), with
+  :func:`memarena.policies.recurrent.tbptt_segments` (truncated BPTT over 4 decisions), checked
+  against ``memory.read`` the same way. Its reads are drawn from those decisions only.
 
 Same reader architecture, same data, same optimiser, same number of steps and the same batch
 (``episodes_per_step`` episodes x ``decisions_per_episode`` decisions) for every interface: only the
@@ -161,15 +166,32 @@ def make_memory(name: str, options: dict[str, Any] | None = None, module: Any = 
     return cls(**opts)
 
 
+def decision_frames(ep: dict[str, Any], config: MemoryConfig) -> np.ndarray:
+    """Frame indices of a run's decisions in a recorded episode: the steps ``t % n_e == 0``, where the
+    reference actor reads its memory (``n_e`` = ``config.execute_steps``; the executor follows in between)."""
+    return np.flatnonzero(np.asarray(ep["steps"]) % max(1, int(config.execute_steps)) == 0)
+
+
+def read_frames(memory: Any, ep: dict[str, Any], config: MemoryConfig) -> np.ndarray:
+    """Where a replay of ``ep`` reads ``memory``: every frame, or the run's decisions alone for a
+    ``stateful`` memory, whose reads advance what it holds."""
+    if getattr(memory, "stateful", False):
+        return decision_frames(ep, config)
+    return np.arange(len(ep["steps"]))
+
+
 def replay(memory: Any, ep: dict[str, Any], config: MemoryConfig, wrap=None, key=None) -> list[Any]:
-    """Contexts ``memory.read`` returns at every step of a recorded episode (the runner's order)."""
+    """Contexts ``memory.read`` returns at the frames :func:`read_frames` picks of a recorded episode,
+    ``write`` at every frame first (the runner's order); ``None`` at a frame that is not read."""
     mem = wrap.wrap(memory, key) if wrap is not None else memory
     frames = episode_frames(ep, privileged=bool(getattr(memory, "reads_privileged", False)))
+    at = np.zeros(len(frames), bool)
+    at[read_frames(memory, ep, config)] = True
     mem.reset(ep["meta"]["instruction"], config)
     out = []
-    for f in frames:
+    for f, read in zip(frames, at, strict=True):
         mem.write(f)
-        out.append(mem.read(f))
+        out.append(mem.read(f) if read else None)
     return out
 
 
@@ -196,6 +218,7 @@ class Episode:
     length: int = 0
     query: np.ndarray | None = None  # frame indices of the memory-dependent decisions
     sample: np.ndarray | None = None  # (T,) bool: the frame is a sample of the history stream (learned interfaces)
+    decisions: np.ndarray | None = None  # frame indices of the run's decisions, for a stateful memory (else any frame is read)
 
 
 def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, memory_options=None,
@@ -218,8 +241,10 @@ def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, me
             inside = torch.from_numpy((ep["t"] >= mask[0]) & (ep["t"] < mask[1]))
             thumbs[inside] = interventions.GRAY / 255.0
         cur = [featurize_current(ep, i) for i in range(n)]
+        stateful = getattr(MEMORY.get(memory_name), "stateful", False)
         return Episode(spec.task, spec, label, cur, thumbs=thumbs, ages_t=ep["t"].astype(np.float32), length=n,
-                       query=query_steps(ep, spec), sample=np.asarray(ep["steps"]) % config.stride == 0)
+                       query=query_steps(ep, spec), sample=np.asarray(ep["steps"]) % config.stride == 0,
+                       decisions=decision_frames(ep, config) if stateful else None)
     memory = make_memory(memory_name, memory_options)
     wrap, key = None, None
     if mask is not None:
@@ -278,19 +303,52 @@ def compression_tokens(module, requests: list[tuple[Episode, list[int]]]):
     return module.resample(pad(seqs, batch_first=True), pad(masks, batch_first=True))
 
 
-def recurrent_states(cell, eps: list[Episode], window: int, until: int | None = None):
-    """States after every decision of each episode up to frame index ``until`` (default: the longest
-    episode's end), (B, T, 16, d), unrolled with truncated BPTT."""
+def update_inputs(ep: Episode, max_new_frames: int = 16) -> list[np.ndarray]:
+    """Per decision of ``ep`` (a stateful memory's :class:`Episode`), the frame indices its state
+    update reads, as :meth:`memarena.policies.recurrent.RecurrentMemory.new_frames` picks them: the
+    samples after the previous decision and before this one (the newest ``max_new_frames - 1``),
+    then the decision's own frame."""
+    out, prev = [], -1
+    for d in ep.decisions:
+        pending = [j for j in range(prev + 1, d) if ep.sample[j]]
+        pending = pending[-(max_new_frames - 1):] if max_new_frames > 1 else []
+        out.append(np.asarray(pending + [int(d)], np.int64))
+        prev = int(d)
+    return out
+
+
+def recurrent_states(cell, eps: list[Episode], window: int, until: int | None = None, max_new_frames: int = 16):
+    """States after every decision (``Episode.decisions``) of each episode up to frame index
+    ``until`` (default: every decision), ``(B, K, 16, d)``, unrolled with truncated BPTT over
+    ``window`` decisions. The frames every update reads go through the encoder in one call, so its
+    batch normalisation sees the frames of every episode (and no padding)."""
     import torch
 
+    from memarena.policies.learned import time_embedding
     from memarena.policies.recurrent import tbptt_segments
 
-    t_max = max(e.length for e in eps) if until is None else until + 1
+    inputs = []
+    for e in eps:
+        ins = update_inputs(e, max_new_frames)
+        inputs.append(ins if until is None else [x for x, d in zip(ins, e.decisions, strict=True) if d <= until])
+    n_dec = max(len(ins) for ins in inputs)
+    used = [np.unique(np.concatenate(ins)) if ins else np.zeros(0, np.int64) for ins in inputs]
+    feats = cell.encoder(torch.cat([e.thumbs[torch.from_numpy(u)] for e, u in zip(eps, used, strict=True)]))
+    feats = feats.split([len(u) for u in used])
     decisions = []
-    for t in range(t_max):
-        frames = torch.stack([e.thumbs[min(t, e.length - 1)] for e in eps])[:, None]
-        decisions.append((frames, torch.zeros(len(eps), 1)))
-    states = [s for seg in tbptt_segments(cell, decisions, window=window) for s in seg]
+    for k in range(n_dec):
+        m = max(len(ins[k]) if k < len(ins) else 0 for ins in inputs)
+        tokens = torch.zeros(len(eps), max(m, 1), cell.n_state, cell.dim)
+        mask = torch.zeros(len(eps), max(m, 1), dtype=torch.bool)
+        for b, (e, ins, u, f) in enumerate(zip(eps, inputs, used, feats, strict=True)):
+            if k >= len(ins):
+                continue  # the episode has ended: its later states are never read
+            idx = ins[k]
+            ages = torch.from_numpy(e.ages_t[idx[-1]] - e.ages_t[idx])
+            tokens[b, : len(idx)] = f[torch.from_numpy(np.searchsorted(u, idx))] + time_embedding(ages, cell.dim)[:, None, :]
+            mask[b, : len(idx)] = True
+        decisions.append((tokens, mask))
+    states = [s for seg in tbptt_segments(cell, decisions, window=window, step=cell.update) for s in seg]
     return torch.stack(states, dim=1)
 
 
@@ -309,9 +367,9 @@ def check_replay(memory_name: str, module, ep_raw: dict[str, Any], config: Memor
             if memory_name == "compression":
                 mine = compression_tokens(module, [(ep, steps)])
                 theirs = torch.from_numpy(np.stack([c.tokens for c in ctxs]))
-            else:
-                mine = recurrent_states(module, [ep], 4)[0]
-                theirs = torch.from_numpy(np.stack([c.state for c in ctxs]))
+            else:  # a stateful memory: the replay read it at the decisions only
+                mine = recurrent_states(module, [ep], 4, max_new_frames=memory.max_new_frames)[0]
+                theirs = torch.from_numpy(np.stack([c.state for c in ctxs if c is not None]))
         err = float((mine - theirs).abs().max())
     finally:
         module.train(was)
@@ -379,7 +437,9 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
     module = None
     params = list(reader.parameters())
     if memory_name in LEARNED:
-        module = make_memory(memory_name, memory_options).module
+        learned = make_memory(memory_name, memory_options)
+        max_new_frames = int(getattr(learned, "max_new_frames", 16))
+        module = learned.module
         module.train()
         params += list(module.parameters())
         err = check_replay(memory_name, module, raws[0], mcfg)
@@ -405,17 +465,25 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
             chosen.append(v[1 + int(rng.integers(len(v) - 1))] if masked else v[0])
         batch: list[tuple[Episode, int]] = []
         for e in chosen:  # decisions: mostly memory-dependent ones (query_steps), the rest anywhere
-            k = min(cfg.decisions_per_episode, e.length)
-            q = e.query if e.query is not None and len(e.query) else np.arange(e.length)
-            picks = [int(rng.choice(q)) if rng.random() < cfg.query_fraction else int(rng.integers(e.length)) for _ in range(k)]
+            if e.decisions is not None:  # a stateful memory exists at the run's decisions only
+                k = min(cfg.decisions_per_episode, len(e.decisions))
+                q = np.intersect1d(e.query, e.decisions) if e.query is not None else e.decisions
+                q = q if len(q) else e.decisions
+                picks = [int(rng.choice(q)) if rng.random() < cfg.query_fraction else int(rng.choice(e.decisions))
+                         for _ in range(k)]
+            else:
+                k = min(cfg.decisions_per_episode, e.length)
+                q = e.query if e.query is not None and len(e.query) else np.arange(e.length)
+                picks = [int(rng.choice(q)) if rng.random() < cfg.query_fraction else int(rng.integers(e.length)) for _ in range(k)]
             batch += [(e, t) for t in sorted(set(picks))]
         tokens = None
         if memory_name == "compression":  # batch is grouped by episode, in chosen's order
             tokens = list(compression_tokens(module, [(e, [t for ee, t in batch if ee is e]) for e in chosen]))
         elif memory_name == "recurrent":
-            states = recurrent_states(module, chosen, cfg.tbptt_window, until=max(t for _, t in batch))
+            states = recurrent_states(module, chosen, cfg.tbptt_window, until=max(t for _, t in batch),
+                                      max_new_frames=max_new_frames)
             pos = {id(e): i for i, e in enumerate(chosen)}
-            tokens = [states[pos[id(e)], t] for e, t in batch]
+            tokens = [states[pos[id(e)], int(np.searchsorted(e.decisions, t))] for e, t in batch]
         items = [e.items[t] for e, t in batch]
         frame_feats = None
         if memory_name not in LEARNED:

@@ -1,0 +1,36 @@
+"""Producing the stored controlled comparison (``memarena.reference.comparison``): which rows a
+re-run replaces and which it keeps. The runs themselves are the real runner's; here they are stood
+in for, since what is tested is the bookkeeping."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, monkeypatch):
+    """``reproduce(..., keep=True)`` re-runs only the rows it names: the stored rows of every other
+    interface stay as they were, the re-run ones are replaced (their first answers from ``info``)."""
+    import pandas as pd
+
+    from memarena.reference import comparison
+    from memarena.run import results
+
+    cols = list(comparison.RUN_COLUMNS)
+    stored = pd.DataFrame([{c: None for c in cols} | {"run_id": f"comparison-{label}", "policy": label, "actor": "reference",
+                                                       "task": "T", "episode_index": i, "success": True, "steps": 10,
+                                                       "answer_changes": 0.0}
+                           for label in ("ceiling", "recurrent") for i in range(2)])
+    stored.to_csv(tmp_path / "runs.csv", index=False)
+    fresh = stored[stored["policy"] == "recurrent"].drop(columns="answer_changes").assign(
+        success=False, steps=99, info=['{"actor": {"answer_changes": 3}}', "{}"])
+    monkeypatch.setattr(comparison, "run_rows", lambda labels, *a, **k: [tmp_path / "run"])
+    monkeypatch.setattr(results, "load_runs", lambda dirs: type("Loaded", (), {"rows": fresh})())
+    monkeypatch.setattr(comparison, "probe_rows", lambda data, suite: pd.DataFrame({"memory": ["recurrent"]}))
+    comparison.reproduce("mikasa", ["recurrent"], ("T",), 2, tmp_path, tmp_path, keep=True, log=lambda m: None)
+    out = pd.read_csv(tmp_path / "runs.csv")
+    assert len(out) == 4
+    kept = out[out["policy"] == "ceiling"]
+    assert kept["success"].all() and (kept["steps"] == 10).all()
+    redone = out[out["policy"] == "recurrent"].sort_values("episode_index")
+    assert (~redone["success"]).all() and (redone["steps"] == 99).all()
+    assert redone["answer_changes"].iloc[0] == 3 and np.isnan(redone["answer_changes"].iloc[1])
