@@ -59,6 +59,23 @@ def test_uniform_picks_always_hold_a_cue_at_the_start(tmp_path):
     assert row["covered"] == 1.0 and row["cue_frames"] == 1.0 and row["decisions"] == 62  # steps 16, 24, ..., 504
 
 
+def test_on_the_real_held_out_episodes_retrieval_misses_a_colour_of_short_sequences_and_never_a_cue_at_the_start():
+    """The stored coverage table is what the shipped probe episodes give. RememberColor3-Long: every
+    decision holds the cue. SeqOfColors3-Long: a colour shown for 13 steps falls between the picks
+    at most decisions, one shown for 50 or more never does."""
+    import pandas as pd
+
+    data = SHIPPED / "probe" / "mikasa-long"
+    got = retrieval_coverage(data, "mikasa-long")
+    stored = pd.read_csv(SHIPPED.parents[1] / "results" / "comparison-long" / "retrieval_coverage.csv")
+    pd.testing.assert_frame_equal(got.reset_index(drop=True), stored, check_exact=False, rtol=1e-9)
+    by_task = got.set_index("task")["covered"]
+    assert by_task["RememberColor3-Long-VLA-v0"] == 1.0 and by_task["SeqOfColors3-Long-VLA-v0"] < 0.9
+    short = retrieval_coverage([data / "SeqOfColors3-Long-VLA-v0__00009__20009.npz"], "mikasa-long").iloc[0]
+    long_ = retrieval_coverage([data / "SeqOfColors3-Long-VLA-v0__00011__20011.npz"], "mikasa-long").iloc[0]
+    assert short["covered"] < 0.5 and long_["covered"] == 1.0
+
+
 def test_probe_decay_bins_every_read_of_the_probe_by_time_since_the_cue():
     from memarena.reference.probe import probe
 
