@@ -274,6 +274,26 @@ def test_a_stateful_memory_is_replayed_on_the_runs_decision_schedule_and_reads_w
     assert not np.allclose(last, states[1], atol=1e-4)
 
 
+def test_any_stateful_memory_is_trained_on_its_reads_at_the_decisions(tmp_path, monkeypatch):
+    """The schedule belongs to the replay, not to the recurrent memory: a stateful memory without
+    learned parts gets reader items at the decisions only, and those are the frames training picks."""
+    from memarena.policies.native import NativeMemory
+
+    from memarena.reference.collect import load_episode
+    from memarena.reference.train import build_episode
+    from memarena.registry import MEMORY
+
+    class StatefulNative(NativeMemory):
+        stateful = True
+
+    monkeypatch.setattr(MEMORY, "get", lambda name, _get=MEMORY.get: StatefulNative if name == "stateful-native" else _get(name))
+    _synthetic_episode(tmp_path / "e.npz", 1, 7, n_frames=20)
+    ep = build_episode(load_episode(tmp_path / "e.npz"), "stateful-native", SUITES.get("mikasa").memory)
+    assert list(ep.decisions) == [0, 8, 16]
+    assert [i for i, it in enumerate(ep.items) if it is not None] == [0, 8, 16]
+    assert build_episode(load_episode(tmp_path / "e.npz"), "native", SUITES.get("mikasa").memory).decisions is None
+
+
 def test_each_recurrent_update_reads_the_samples_since_the_previous_decision_then_its_own_frame():
     """The long-horizon layout: samples every 10 steps, decisions every 8 (recordings keep both)."""
     from memarena.reference.train import Episode, update_inputs

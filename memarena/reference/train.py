@@ -233,6 +233,8 @@ def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, me
     lab = ep["latent"]
     label = spec.normalise(lab).astype(np.float32) if spec.kind == "continuous" else lab.astype(np.int64)
     n = len(ep["steps"])
+    stateful = getattr(MEMORY.get(memory_name), "stateful", False)
+    decisions = decision_frames(ep, config) if stateful else None  # where a stateful memory is read
     if memory_name in LEARNED:
         import torch
 
@@ -241,10 +243,9 @@ def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, me
             inside = torch.from_numpy((ep["t"] >= mask[0]) & (ep["t"] < mask[1]))
             thumbs[inside] = interventions.GRAY / 255.0
         cur = [featurize_current(ep, i) for i in range(n)]
-        stateful = getattr(MEMORY.get(memory_name), "stateful", False)
         return Episode(spec.task, spec, label, cur, thumbs=thumbs, ages_t=ep["t"].astype(np.float32), length=n,
                        query=query_steps(ep, spec), sample=np.asarray(ep["steps"]) % config.stride == 0,
-                       decisions=decision_frames(ep, config) if stateful else None)
+                       decisions=decisions)
     memory = make_memory(memory_name, memory_options)
     wrap, key = None, None
     if mask is not None:
@@ -252,6 +253,9 @@ def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, me
         key = EpisodeKey(str(ep["meta"].get("suite", "")), spec.task, int(ep["meta"]["episode_index"]), int(ep["meta"]["seed"]))
     items, bank, index = [], [], {}
     for c in replay(memory, ep, config, wrap=wrap, key=key):
+        if c is None:  # a stateful memory is not read at this frame; training picks its decisions only
+            items.append(None)
+            continue
         it = featurize(c)
         idx = []
         for f in it.frames:
@@ -264,7 +268,7 @@ def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, me
         it.frames = it.frames[:0]
         items.append(it)
     bank_arr = np.stack(bank) if bank else np.zeros((0, 64, 64, 3), np.uint8)
-    return Episode(spec.task, spec, label, items, bank=bank_arr, length=n, query=query_steps(ep, spec))
+    return Episode(spec.task, spec, label, items, bank=bank_arr, length=n, query=query_steps(ep, spec), decisions=decisions)
 
 
 def featurize_current(ep: dict[str, Any], i: int):
