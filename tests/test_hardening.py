@@ -245,3 +245,12 @@ def test_a_corrupt_row_that_cannot_be_moved_aside_stops_the_resume_with_its_name
     with pytest.raises(results.ResultsWriteError, match="cannot be moved aside"):
         prepare(RunConfig(suite="toy", policy="toy-last", actor="toy-oracle", tasks=("cue",), episodes=2,
                           output=tmp_path / "runs", plugins=("toy",), resume=True))
+
+
+def test_a_misspelt_memory_or_a_missing_checkpoint_in_probe_is_a_one_line_error(tmp_path):
+    res = cli("probe", "--suite", "mikasa-long", "--memory", "recurent")
+    one_line_error(res)
+    assert "Did you mean 'recurrent'" in res.stderr
+    res = cli("probe", "--suite", "mikasa-long", "--memory", "native", "--checkpoint", str(tmp_path / "nope.pt"))
+    one_line_error(res)
+    assert "no reader checkpoint" in res.stderr and "memarena train" in res.stderr

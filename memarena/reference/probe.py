@@ -34,7 +34,7 @@ from memarena.errors import UsageError
 from memarena.reference.collect import episode_files, load_episode
 from memarena.reference.latents import latent_for
 from memarena.reference.train import cue_phases, cued, load, make_memory, query_steps, replay
-from memarena.registry import SUITES
+from memarena.registry import MEMORY, SUITES
 
 
 def resolve_spec(spec: str | None, ep: dict[str, Any], hz: float) -> str | None:
@@ -80,7 +80,11 @@ def reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | s
 
     torch.set_num_threads(1)
     spec_suite = SUITES.get(suite)
+    MEMORY.get(memory)  # an unknown interface is a usage error with the nearest names, before any file
     path = Path(checkpoint) if checkpoint else shipped_checkpoint(suite, memory)
+    if not path.exists():
+        raise UsageError(f"no reader checkpoint {path}; train one with `memarena train --suite {suite} --memory {memory} "
+                         f"--data DIR --output {path.name}` and pass --checkpoint")
     loaded = load(path)
     if loaded.meta["memory"] != memory:
         raise UsageError(f"{path} holds a reader for memory {loaded.meta['memory']!r}, not {memory!r}")
