@@ -394,3 +394,20 @@ def test_mikasa_rows_are_identical_on_one_two_workers_and_ray(tmp_path):
     assert len(first) == 2 and (first["status"] == "ok").all(), first[["status", "failure_reason"]]
     for name, rows in got.items():
         assert rows[COLS].values.tolist() == first[COLS].values.tolist(), f"{name} differs (actor {actor})"
+
+
+def test_a_ray_actor_stages_videos_in_a_temporary_folder_only_when_the_run_records_them(tmp_path, monkeypatch):
+    # an actor killed by a timeout never reaches close(), so a folder made without need is left behind
+    import tempfile
+
+    from memarena.run.backends import RayEpisodeActor
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    quiet = RayEpisodeActor(prepare(cfg(tmp_path, tasks=("cue",))))
+    assert quiet.staging is None and not list((tmp_path / "tmp").iterdir())
+    quiet.close()
+    recording = RayEpisodeActor(prepare(cfg(tmp_path, tasks=("cue",), record_video="all")))
+    assert recording.staging is not None and recording.staging.parent == tmp_path / "tmp"
+    recording.close()
+    assert not list((tmp_path / "tmp").iterdir())

@@ -258,7 +258,9 @@ class RayEpisodeActor:
 
     def __init__(self, prepared: Prepared):
         load_plugins(list(prepared.config.plugins))
-        self.staging = Path(tempfile.mkdtemp(prefix="memarena-video-"))
+        # a staging folder only when the run records videos: an actor that is killed leaves it behind
+        recording = video.parse_mode(prepared.config.record_video).enabled
+        self.staging = Path(tempfile.mkdtemp(prefix="memarena-video-")) if recording else None
         self.worker = EpisodeWorker(prepared, video_dir=self.staging)
 
     def ready(self) -> tuple[int, str]:
@@ -275,7 +277,8 @@ class RayEpisodeActor:
 
     def close(self) -> None:
         self.worker.close()
-        shutil.rmtree(self.staging, ignore_errors=True)
+        if self.staging is not None:
+            shutil.rmtree(self.staging, ignore_errors=True)
 
 
 def runtime_env_for(prepared: Prepared) -> dict[str, Any]:
