@@ -278,7 +278,7 @@ def test_the_ceiling_needs_no_reader(tmp_path):
 
 @sim
 def test_a_run_of_the_whole_suite_is_told_which_tasks_the_shipped_readers_cover(tmp_path):
-    """The shipped mikasa-long readers are trained on RememberColor3-Long alone: `memarena run
+    """The shipped mikasa-long readers are trained on RememberColor3-Long and SeqOfColors3-Long: `memarena run
     --suite mikasa-long` says so before it starts, and an episode of another task is recorded as an
     error with the reason on the real simulator, without stepping it."""
     import subprocess
@@ -292,8 +292,9 @@ def test_a_run_of_the_whole_suite_is_told_which_tasks_the_shipped_readers_cover(
                             env=os.environ | {"COLUMNS": "200"})
     assert result.returncode == 0, result.stdout + result.stderr
     said = " ".join((result.stdout + result.stderr).split())
-    assert ("mikasa-long-native.pt covers RememberColor3-Long-VLA-v0; the 2 episodes of RememberColor5-Long-VLA-v0 "
-            "will not run") in said and "--tasks RememberColor3-Long-VLA-v0 runs only those" in said
+    assert ("mikasa-long-native.pt covers RememberColor3-Long-VLA-v0, SeqOfColors3-Long-VLA-v0; the 2 episodes of "
+            "RememberColor5-Long-VLA-v0 will not run") in said
+    assert "--tasks RememberColor3-Long-VLA-v0,SeqOfColors3-Long-VLA-v0 runs only those" in said
     rows = load_runs([tmp_path]).rows
     assert len(rows) == 2 and (rows["status"] == "error").all() and (rows["steps"] == 0).all()
     assert rows["failure_reason"].str.startswith(

@@ -395,7 +395,7 @@ def test_shipped_long_horizon_readers_are_trained_for_the_long_cards_memory_conf
     memory = SUITES.get("mikasa-long").memory
     for m in SHIPPED_MEMORIES:
         meta = load(shipped_checkpoint("mikasa-long", m)).meta
-        assert meta["memory"] == m and meta["tasks"] == ["RememberColor3-Long-VLA-v0"]
+        assert meta["memory"] == m and meta["tasks"] == ["RememberColor3-Long-VLA-v0", "SeqOfColors3-Long-VLA-v0"]
         assert meta["memory_config_hash"] == memory_config_hash(memory) != memory_config_hash(SUITES.get("mikasa").memory)
 
 

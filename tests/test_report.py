@@ -522,7 +522,22 @@ def test_the_stored_long_comparison_counts_rememberColor3_long_on_first_answers(
     assert per.loc["current", "first_successes"] < per.loc["current", "successes"]
     checks = comparison.task_checks(table).set_index("task")
     assert checks.loc["RememberColor3-Long", "score"] == "first answer" and checks.loc["RememberColor3-Long", "counts"]
-    assert "Memory score (first-answer success pooled over RememberColor3-Long)" in comparison.checks_markdown(table)
+    assert ("Memory score (first-answer success pooled over RememberColor3-Long, SeqOfColors3-Long)"
+            in comparison.checks_markdown(table))
+
+
+def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solves_and_no_reader_does():
+    """SeqOfColors3-Long meets the counting rule (floor at chance, ceiling above it); no reader trained
+    on its 30 episodes reads the order, so every interface's cell is 0 of 20 (docs/reference.md)."""
+    from memarena.report import comparison
+
+    table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_LONG_DIR))
+    per = table[table["task"] == "SeqOfColors3-Long"].set_index("interface")
+    assert (per["n"] == 20).all() and per.loc["ceiling", "first_successes"] == 20
+    readers = per.drop(index="ceiling")
+    assert set(readers.index) == {"native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"}
+    assert (readers["successes"] == 0).all()
+    assert comparison.task_checks(table).set_index("task").loc["SeqOfColors3-Long", "counts"]
 
 
 def test_the_stored_short_comparison_scores_remembercolor_on_first_answers_and_leaves_intercept_out():
