@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -342,6 +343,82 @@ def test_a_masked_training_replay_is_what_the_mask_intervention_gives_at_run_tim
 
 
 # ---- the shipped checkpoints --------------------------------------------------------------------
+
+
+# ---- the symbolic tokeniser ---------------------------------------------------------------------
+
+
+def _store(order):
+    from memarena.memory import SymbolicContext
+
+    attrs = {"oracle_info": np.asarray(order), "tcp_pose": [0.1, -0.2, 0.3], "mask": [1, 0, 0, 0, 0, 0, 0, 0, 1],
+             "colour": [4]}
+    return SymbolicContext(objects=({"name": "scene", "attributes": attrs},), proprio=np.zeros(7, np.float32))
+
+
+def test_a_short_integer_list_in_a_symbolic_store_carries_its_elements_as_classes_in_order():
+    from memarena.reference.reader import featurize
+
+    item = featurize(_store([4, 1, 7]))
+    elems = {k: item.sym_elems[i] for i, k in enumerate(("oracle_info", "tcp_pose", "mask", "colour", "visible"))}
+    assert elems["oracle_info"].tolist() == [5, 2, 8, 0, 0, 0, 0, 0]  # class + 1, in the list's order
+    assert not elems["tcp_pose"].any()  # a vector of measurements stays numbers
+    assert not elems["mask"].any()  # longer than 8: numbers only, as before
+    assert not elems["colour"].any() and item.sym_ids[3, 3] == 5  # one integer: its class id, as before
+    assert featurize(_store([1, 4, 7])).sym_elems[0].tolist()[:3] == [2, 5, 8]
+
+
+def test_a_reader_made_before_element_classes_reads_a_store_exactly_as_it_was_trained():
+    """Checkpoints without ``symbolic_elements`` (the short suite's) ignore the new item field; a reader
+    with it gets one more embedding, made last, so every other initial weight is the same."""
+    from memarena.reference.reader import ReaderConfig, featurize, seeded_reader
+
+    heads = {"head_sizes": {"seq": 27}, "head_kinds": {"seq": "sequence"}}
+    old, new = seeded_reader(ReaderConfig(**heads), 3), seeded_reader(ReaderConfig(**heads, symbolic_elements=True), 3)
+    assert set(new.state_dict()) - set(old.state_dict()) == {"sym_elem.weight"}
+    assert all(torch.equal(v, new.state_dict()[k]) for k, v in old.state_dict().items())
+    item = featurize(_store([4, 1, 7]))
+    bare = featurize(_store([4, 1, 7]))
+    bare.sym_elems = None
+    with torch.no_grad():
+        assert torch.equal(old([item])["seq"], old([bare])["seq"])
+        assert not torch.equal(new([item])["seq"], new([bare])["seq"])
+
+
+def _symbolic_sequence_episode(path: Path, order: list[int], seed: int, n_frames: int = 16) -> None:
+    """A recorded SeqOfColors3-Long episode in ``memarena collect``'s format with privileged state only
+    (symbolic-gt reads no pixels): the order in ``oracle_info``, shown for 3 steps, then 5 empty ones."""
+    rng = np.random.default_rng(seed)
+    task = "SeqOfColors3-Long-VLA-v0"
+    privileged = [json.dumps({"oracle_info": order, "tcp_pose": rng.normal(0, 0.1, 7).round(4).tolist(),
+                              "state": {"cue_steps_per_env": 3, "empty_steps_per_env": 5}}) for _ in range(n_frames)]
+    meta = {"suite": "mikasa-long", "task": task, "episode_index": seed, "seed": seed, "motion": "synthetic",
+            "instruction": "", "success": False, "steps": n_frames - 1}
+    np.savez_compressed(path, history=np.zeros((n_frames, 8, 8, 3), np.uint8), wrist=np.zeros((n_frames, 1, 1, 3), np.uint8),
+                        proprio=np.zeros((n_frames, 7), np.float32), steps=np.arange(n_frames),
+                        t=np.arange(n_frames) / 10.0, latent=np.tile(np.asarray(order, np.int64), (n_frames, 1)),
+                        privileged=np.asarray(privileged), meta=np.asarray(json.dumps(meta)))
+
+
+def test_symbolic_gt_reads_an_order_it_never_saw_from_a_store_that_holds_it(tmp_path):
+    """The order of colours is a list of three class ids in the store: a reader trained on 30 orders
+    reads held-out ones (chance 1/504; 60% here, where the same training with the list as numbers
+    only reads none), the property the long suite's SeqOfColors rows need."""
+    from memarena.reference.probe import probe
+    from memarena.reference.train import TrainConfig, load, train
+
+    every = [list(o) for o in itertools.permutations(range(9), 3)]
+    orders = [every[i] for i in np.random.default_rng(0).choice(len(every), 42, replace=False)]
+    train_dir, held_out = tmp_path / "train", tmp_path / "held_out"
+    train_dir.mkdir(), held_out.mkdir()
+    for i, order in enumerate(orders):
+        _symbolic_sequence_episode((train_dir if i < 30 else held_out) / f"SeqOfColors3-Long-VLA-v0__{i:05d}__{i}.npz", order, i)
+    ckpt = tmp_path / "symbolic-gt.pt"
+    train("symbolic-gt", train_dir, ckpt, suite="mikasa-long", log=lambda m: None,
+          config=TrainConfig(episodes_per_step=8, decisions_per_episode=4))
+    assert load(ckpt).reader.config.symbolic_elements
+    row = probe("mikasa-long", "symbolic-gt", held_out, ckpt)["rows"][0]
+    assert row["n_episodes"] == 12 and row["accuracy"] >= 0.4, row
 
 
 def _shipped(name: str) -> Path:

@@ -12,7 +12,10 @@ no interface-specific knowledge:
 * ``TokenContext`` (compression) / ``StateContext`` (recurrent): a linear map of each token;
 * ``SymbolicContext`` (symbolic, symbolic-gt): one token per (object, attribute) entry and per event:
   hashed embeddings of the object name, attribute name and kind, plus the value (up to 8 numbers
-  through a linear map, small integers and strings through hashed embeddings) and the time;
+  through a linear map, small integers and strings through hashed embeddings) and the time. With
+  ``symbolic_elements`` (what ``memarena train`` writes) a short list of small integers (an ordered
+  set of colour ids, a mask) also adds one embedding per (position, element), so its elements are
+  classes as a single integer is, not only magnitudes a linear map must untangle;
 * always: the proprioception through a linear map; with ``use_current`` (off by default, the same
   for every interface) also the current cameras (``context.current``, the wrist image) through the
   same CNN. Each token kind has a type embedding.
@@ -44,6 +47,8 @@ from memarena.policies.learned import downsample, time_embedding
 THUMB = 64
 HASH_BUCKETS = 1024
 MAX_SYMBOLIC = 96  # entries + events kept per context (the most recent events last)
+MAX_ELEMENTS = 8  # list elements a symbolic value carries (numbers, and classes with ``symbolic_elements``)
+INT_CLASSES = 63  # integers 0..62 are classes (+1; 0 = none)
 TYPES = ("cls", "frame", "current", "proprio", "token", "state", "sym_entry", "sym_event")
 
 
@@ -57,6 +62,9 @@ class ReaderConfig:
     use_current: bool = False  # the current cameras (wrist) as tokens; off: the reader reads history only
     head_sizes: dict[str, int] = field(default_factory=dict)  # head name -> classes or dim
     head_kinds: dict[str, str] = field(default_factory=dict)  # head name -> categorical|continuous
+    # Integer-list elements as classes (see the module docstring). False is what a checkpoint written
+    # before the field existed means, so its reader loads and reads exactly as it was trained.
+    symbolic_elements: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -85,39 +93,51 @@ class Item:
     sym_num: np.ndarray | None = None  # (S, 8) float32
     sym_time: np.ndarray | None = None  # (S,) float32
     sym_is_event: np.ndarray | None = None  # (S,) bool
+    sym_elems: np.ndarray | None = None  # (S, 8) int64: an integer list's elements (+1, 0 = none)
     frame_idx: np.ndarray | None = None  # training: indices into an episode's frame bank instead of ``frames``
 
 
-def _value_features(value: Any) -> tuple[int, np.ndarray, int]:
-    """(int id + 1 or 0, 8 numbers, string hash or 0) for one schema value."""
-    nums = np.zeros(8, np.float32)
+def _int_elements(arr: np.ndarray) -> np.ndarray:
+    """Element classes (+1) of a list of 2..8 small non-negative integers (numbers of a float array
+    count when they are whole), else zeros: such a list is a set or sequence of ids, not a vector."""
+    elems = np.zeros(MAX_ELEMENTS, np.int64)
+    if 2 <= arr.size <= MAX_ELEMENTS and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)) \
+            and np.all((arr >= 0) & (arr < INT_CLASSES)):
+        elems[: arr.size] = arr.astype(np.int64) + 1
+    return elems
+
+
+def _value_features(value: Any) -> tuple[int, np.ndarray, int, np.ndarray]:
+    """(int id + 1 or 0, 8 numbers, string hash or 0, 8 element classes + 1 or 0) for one schema value."""
+    nums = np.zeros(MAX_ELEMENTS, np.float32)
+    elems = np.zeros(MAX_ELEMENTS, np.int64)
     if isinstance(value, bool):
-        return int(value) + 1, nums, 0
+        return int(value) + 1, nums, 0, elems
     if isinstance(value, int):
         nums[0] = float(value)
-        return (value + 1 if 0 <= value < 63 else 0), nums, 0
+        return (value + 1 if 0 <= value < INT_CLASSES else 0), nums, 0, elems
     if isinstance(value, float):
         nums[0] = value
-        return 0, nums, 0
+        return 0, nums, 0, elems
     if isinstance(value, str):
-        return 0, nums, _hash("s:" + value)
+        return 0, nums, _hash("s:" + value), elems
     if isinstance(value, list | tuple | np.ndarray):
         try:
             arr = np.asarray(value, np.float64).reshape(-1)
         except (TypeError, ValueError):
-            return 0, nums, _hash("s:" + str(value))
-        k = min(8, arr.size)
+            return 0, nums, _hash("s:" + str(value)), elems
+        k = min(MAX_ELEMENTS, arr.size)
         nums[:k] = np.clip(arr[:k], -1e3, 1e3)
-        if arr.size == 1 and float(arr[0]).is_integer() and 0 <= arr[0] < 63:
-            return int(arr[0]) + 1, nums, 0
-        return 0, nums, 0
+        if arr.size == 1 and float(arr[0]).is_integer() and 0 <= arr[0] < INT_CLASSES:
+            return int(arr[0]) + 1, nums, 0, elems
+        return 0, nums, 0, _int_elements(arr)
     if isinstance(value, dict):
-        return 0, nums, _hash("s:" + ",".join(sorted(map(str, value))))
-    return 0, nums, 0
+        return 0, nums, _hash("s:" + ",".join(sorted(map(str, value)))), elems
+    return 0, nums, 0, elems
 
 
-def _symbolic(ctx: SymbolicContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    ids, nums, times, is_event = [], [], [], []
+def _symbolic(ctx: SymbolicContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ids, nums, times, is_event, elems = [], [], [], [], []
     for obj in ctx.objects:
         name = str(obj.get("name", ""))
         entries = list(dict(obj.get("attributes", {})).items())
@@ -125,24 +145,27 @@ def _symbolic(ctx: SymbolicContext) -> tuple[np.ndarray, np.ndarray, np.ndarray,
             entries.append(("position", obj["position"]))
         entries.append(("visible", bool(obj.get("visible", True))))
         for k, v in entries:
-            iv, nv, sv = _value_features(v)
+            iv, nv, sv, el = _value_features(v)
             ids.append([_hash("o:" + name), _hash("a:" + str(k)), sv, iv])
             nums.append(nv)
+            elems.append(el)
             times.append(float(obj.get("last_seen_s", 0.0)))
             is_event.append(False)
     events = list(ctx.events)[-max(0, MAX_SYMBOLIC - len(ids)):] if len(ids) < MAX_SYMBOLIC else []
     for ev in events:
-        iv, nv, sv = _value_features(ev.get("value"))
+        iv, nv, sv, el = _value_features(ev.get("value"))
         ids.append([_hash("o:" + str(ev.get("object", ""))), _hash("a:" + str(ev.get("attribute"))),
                     _hash("k:" + str(ev.get("kind"))) if not sv else sv, iv])
         nums.append(nv)
+        elems.append(el)
         times.append(float(ev.get("time_s", 0.0)))
         is_event.append(True)
-    ids, nums, times, is_event = ids[:MAX_SYMBOLIC], nums[:MAX_SYMBOLIC], times[:MAX_SYMBOLIC], is_event[:MAX_SYMBOLIC]
+    ids, nums, times, is_event, elems = (x[:MAX_SYMBOLIC] for x in (ids, nums, times, is_event, elems))
     if not ids:
-        return np.zeros((0, 4), np.int64), np.zeros((0, 8), np.float32), np.zeros(0, np.float32), np.zeros(0, bool)
+        return (np.zeros((0, 4), np.int64), np.zeros((0, MAX_ELEMENTS), np.float32), np.zeros(0, np.float32),
+                np.zeros(0, bool), np.zeros((0, MAX_ELEMENTS), np.int64))
     return (np.asarray(ids, np.int64), np.stack(nums).astype(np.float32), np.asarray(times, np.float32),
-            np.asarray(is_event, bool))
+            np.asarray(is_event, bool), np.stack(elems))
 
 
 def featurize(ctx: MemoryContext, use_current: bool = True) -> Item:
@@ -164,9 +187,9 @@ def featurize(ctx: MemoryContext, use_current: bool = True) -> Item:
         return Item(empty, np.zeros(0, np.float32), False, cur, proprio, tokens=np.asarray(ctx.state, np.float32),
                     token_type="state")
     if isinstance(ctx, SymbolicContext):
-        ids, nums, times, ev = _symbolic(ctx)
+        ids, nums, times, ev, elems = _symbolic(ctx)
         return Item(empty, np.zeros(0, np.float32), False, cur, proprio, sym_ids=ids, sym_num=nums, sym_time=times,
-                    sym_is_event=ev)
+                    sym_is_event=ev, sym_elems=elems)
     raise TypeError(f"the reader has no tokeniser for {type(ctx).__name__}")
 
 
@@ -209,6 +232,8 @@ class Reader(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
         self.out = nn.ModuleDict({name: nn.Linear(d, size) for name, size in config.head_sizes.items()})
+        if config.symbolic_elements:  # made last: the other parameters draw the same initial values
+            self.sym_elem = nn.Embedding(MAX_ELEMENTS * (INT_CLASSES + 1), d)
 
     def _type(self, name: str) -> torch.Tensor:
         return self.type_emb.weight[TYPES.index(name)]
@@ -251,6 +276,10 @@ class Reader(nn.Module):
                 s = (self.sym_hash(ids[:, 0]) + self.sym_hash(ids[:, 1]) + self.sym_hash(ids[:, 2]) * (ids[:, 2:3] > 0)
                      + self.sym_int(ids[:, 3]) + self.sym_num(torch.from_numpy(np.tanh(it.sym_num)))
                      + time_embedding(torch.from_numpy(it.sym_time), d))
+                if self.config.symbolic_elements and it.sym_elems is not None:
+                    el = torch.from_numpy(it.sym_elems)
+                    pos = torch.arange(MAX_ELEMENTS) * (INT_CLASSES + 1)
+                    s = s + (self.sym_elem(pos + el) * (el > 0)[..., None]).sum(1)
                 kind = torch.where(torch.from_numpy(it.sym_is_event)[:, None], self._type("sym_event"), self._type("sym_entry"))
                 parts.append(s + kind)
             seqs.append(torch.cat(parts))

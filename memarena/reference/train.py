@@ -49,7 +49,7 @@ import hashlib
 import json
 import random
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -437,9 +437,8 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
                         proprio_dim=int(raws[0]["proprio"].shape[1]))
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
-    reader = seeded_reader(rcfg, cfg.seed)
     module = None
-    params = list(reader.parameters())
+    params: list = []
     if memory_name in LEARNED:
         learned = make_memory(memory_name, memory_options)
         max_new_frames = int(getattr(learned, "max_new_frames", 16))
@@ -454,6 +453,10 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
         spans = mask_spans(r, latent_for(r["meta"]["task"]), cfg.mask_variants, cfg.seed, f.name) if maskable else []
         variants.append([build_episode(r, memory_name, mcfg, memory_options, mask=m) for m in [None, *spans]])
     n_masked = sum(len(v) - 1 for v in variants)
+    if any(it is not None and it.sym_ids is not None for it in variants[0][0].items):
+        rcfg = replace(rcfg, symbolic_elements=True)  # a symbolic store's integer lists as classes
+    reader = seeded_reader(rcfg, cfg.seed)  # seeded on its own: made here or earlier, the same weights
+    params = list(reader.parameters()) + params
     log(f"{memory_name}: {len(variants)} episodes ({', '.join(task_names)}) and {n_masked} masked replays "
         f"built in {time.perf_counter() - t0:.1f}s")
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
