@@ -464,16 +464,31 @@ def test_shipped_checkpoints_are_small_and_load():
         assert loaded.meta["memory_config_hash"] and loaded.meta["config_hash"]
 
 
-def test_shipped_long_horizon_readers_are_trained_for_the_long_cards_memory_configuration():
+def test_shipped_long_horizon_readers_are_trained_for_the_long_cards_memory_configuration_under_one_budget():
     from memarena.checkpoints import SHIPPED_MEMORIES, shipped_checkpoint
     from memarena.reference.train import load
     from memarena.suites import memory_config_hash
 
     memory = SUITES.get("mikasa-long").memory
+    budgets = set()
     for m in SHIPPED_MEMORIES:
         meta = load(shipped_checkpoint("mikasa-long", m)).meta
         assert meta["memory"] == m and meta["tasks"] == ["RememberColor3-Long-VLA-v0", "SeqOfColors3-Long-VLA-v0"]
         assert meta["memory_config_hash"] == memory_config_hash(memory) != memory_config_hash(SUITES.get("mikasa").memory)
+        assert json.loads(meta["reader_config"])["symbolic_elements"] == (m == "symbolic-gt")
+        budgets.add((meta["data_hash"], meta["episodes"], meta["train"]))
+    assert len(budgets) == 1  # the same recorded episodes, steps and seeds for every interface
+
+
+def test_shipped_long_symbolic_gt_reader_reads_held_out_orders_of_colours_from_the_store():
+    """The order is in the store as three class ids; the shipped reader reads it on the held-out
+    SeqOfColors3-Long episodes far above chance (1/504; 52% of the reads when it was trained)."""
+    from memarena.reference.probe import probe
+
+    rows = {r["task"]: r for r in probe("mikasa-long", "symbolic-gt", _shipped("probe/mikasa-long"))["rows"]}
+    seq = rows["SeqOfColors3-Long-VLA-v0"]
+    assert seq["n_episodes"] == 12 and seq["accuracy"] >= 0.4, seq
+    assert rows["RememberColor3-Long-VLA-v0"]["accuracy"] >= 0.9
 
 
 def test_shipped_long_native_reader_reads_the_cue_through_the_delay_and_masking_the_cue_breaks_it():

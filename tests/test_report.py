@@ -526,9 +526,10 @@ def test_the_stored_long_comparison_counts_rememberColor3_long_on_first_answers(
             in comparison.checks_markdown(table))
 
 
-def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solves_and_no_reader_does():
-    """SeqOfColors3-Long meets the counting rule (floor at chance, ceiling above it); no reader trained
-    on its 30 episodes reads the order, so every interface's cell is 0 of 20 (docs/reference.md)."""
+def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solves_and_only_the_store_reads():
+    """SeqOfColors3-Long meets the counting rule (floor at chance, ceiling above it). symbolic-gt, whose
+    store holds the order as class ids, succeeds in some episodes; the pixel readers trained on the
+    same 30 episodes read no order (docs/reference.md), one retrieval episode aside."""
     from memarena.report import comparison
 
     table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_LONG_DIR))
@@ -536,7 +537,8 @@ def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solve
     assert (per["n"] == 20).all() and per.loc["ceiling", "first_successes"] == 20
     readers = per.drop(index="ceiling")
     assert set(readers.index) == {"native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"}
-    assert (readers["successes"] == 0).all()
+    assert per.loc["symbolic-gt", "first_successes"] > per.loc["current", "first_successes"] == 0
+    assert (readers.drop(index="symbolic-gt")["probe_accuracy"] == 0).all()
     assert comparison.task_checks(table).set_index("task").loc["SeqOfColors3-Long", "counts"]
 
 
