@@ -38,6 +38,13 @@ def is_sample(step: int, stride: int) -> bool:
     return step >= 0 and step % stride == 0
 
 
+def is_decision(step, execute_steps: int):
+    """Whether control step ``step`` is a decision of a closed-loop actor on the card's schedule: one
+    every ``n_e`` = ``execute_steps`` steps from step 0 (the runner's loop, where an executor acts in
+    between). ``step`` may be an integer array; the answer is then elementwise."""
+    return step % max(1, int(execute_steps)) == 0
+
+
 def window_steps(t: int, max_frames: int, stride: int) -> np.ndarray:
     """Control steps of the window at a decision at ``t``, oldest first, ``t`` last; only steps ``>= 0``.
 

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from memarena.policies.base import MemoryBase
 
-from memarena.checkpoints import resolve_checkpoint
+from memarena.checkpoints import read_checkpoint, resolve_checkpoint
 from memarena.errors import NotInstalled, UsageError
 
 try:
@@ -103,7 +103,7 @@ def load_checkpoint(module: nn.Module, checkpoint: str | None) -> None:
         path = resolve_checkpoint(checkpoint)
         if not path.exists():
             raise UsageError(f"memory checkpoint {checkpoint} does not exist")
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = read_checkpoint(path)[0]
         module.load_state_dict(state.get("state_dict", state) if isinstance(state, dict) else state)
 
 

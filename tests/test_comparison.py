@@ -34,3 +34,23 @@ def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, mon
     redone = out[out["policy"] == "recurrent"].sort_values("episode_index")
     assert (~redone["success"]).all() and (redone["steps"] == 99).all()
     assert redone["answer_changes"].iloc[0] == 3 and np.isnan(redone["answer_changes"].iloc[1])
+
+
+def test_tasks_without_a_reader_are_run_by_the_rows_that_read_no_checkpoint_alone(tmp_path, monkeypatch):
+    """``readerless_tasks`` go to the oracle and ceiling rows, after the comparison's tasks; a reader's
+    row plans the comparison's tasks only, and a task given in both is planned once."""
+    from memarena.reference import comparison
+
+    planned = {}
+
+    def fake_run(config):
+        planned[config.run_name] = config.tasks
+        return type("Summary", (), {"successes": 0, "counted": 0, "errors": 0, "infra_errors": 0,
+                                    "run_dir": tmp_path / config.run_name})()
+
+    monkeypatch.setattr(comparison, "run", fake_run)
+    comparison.run_rows(["ceiling", "native", "oracle"], ("A", "B"), 20, tmp_path, "mikasa-long",
+                        readerless_tasks=("C", "A"), log=lambda m: None)
+    assert planned == {"comparison-mikasa-long-ceiling-n20": ("A", "B", "C"),
+                       "comparison-mikasa-long-native-n20": ("A", "B"),
+                       "comparison-mikasa-long-oracle-n20": ("A", "B", "C")}

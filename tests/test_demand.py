@@ -15,14 +15,15 @@ from memarena.policies.actors.basic import ZeroActor
 from memarena.policies.current import CurrentFrameMemory
 from memarena.policies.native import NativeMemory
 from memarena.policies.symbolic import GroundTruthSymbolicMemory
+from sims import HAVE_MIKASA, MIKASA_MISSING
 
 from memarena.cards import mikasa, robomme
 from memarena.demand import HISTORY, RENDER_ALL, RENDER_NONE, Demand, RenderRequest, cameras, placeholder
 from memarena.episode import ActionSpec, EpisodeKey, Frame, StepResult
 from memarena.run.loop import run_episode
+from memarena.window import is_decision
 
 CFG = robomme.MEMORY  # s = 10, n_e = 15 (RoboMME)
-HAVE_MIKASA = importlib.util.find_spec("mani_skill") is not None and importlib.util.find_spec("mikasa_robo_suite") is not None
 HAVE_LIBERO = importlib.util.find_spec("libero") is not None and importlib.util.find_spec("robosuite") is not None
 
 
@@ -131,6 +132,8 @@ def loop(follow: bool, chunk: int, max_steps: int = 40, n_e: int = 8):
 def test_a_closed_loop_actor_decides_every_n_e_steps_and_follows_in_between():
     decided, requests = loop(follow=True, chunk=1)
     assert decided == [0, 8, 16, 24, 32]
+    # the one rule replays, recordings and mechanism measures use for where a run decides
+    assert decided == [s for s in range(40) if is_decision(s, 8)] == np.flatnonzero(is_decision(np.arange(40), 8)).tolist()
     assert [s for s, r in requests if r.history] == decided  # the current memory reads only decision frames
     assert len(requests) == 41
 
@@ -242,7 +245,7 @@ def _assert_same(out):
 
 @pytest.mark.mikasa
 @pytest.mark.sim
-@pytest.mark.skipif(not HAVE_MIKASA, reason="mani_skill / mikasa-robo-suite not installed (bash scripts/setup.sh)")
+@pytest.mark.skipif(not HAVE_MIKASA, reason=MIKASA_MISSING)
 def test_mikasa_demand_rendering_changes_nothing_any_consumer_sees(tmp_path, registries):
     from memarena.policies.actors.reference import ReferenceActor
 

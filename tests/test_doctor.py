@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
 
 import pytest
+from sims import HAVE_MIKASA, MIKASA_MISSING
 
 from memarena.doctor import Check, checks
 from memarena.registry import SUITES
@@ -84,8 +84,7 @@ def test_run_with_robomme_missing_records_infrastructure_errors_without_a_traceb
     assert row.status == "infra_error" and "RoboMME is not importable" in row.failure_reason
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None,
-                    reason="MIKASA-Robo is not installed")
+@pytest.mark.skipif(not HAVE_MIKASA, reason=MIKASA_MISSING)
 def test_doctor_reports_the_assets_of_every_mikasa_task_with_the_fix():
     found = {c.name: c for c in checks(SUITES.get("mikasa"))}
     summary = next(c for name, c in found.items() if name.startswith("assets of") and "tasks" in name)

@@ -18,19 +18,16 @@ from code known to give the same rows (``python tests/test_golden_mikasa.py`` ad
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from sims import NEEDS_MIKASA, installed
 
 pytestmark = [
-    pytest.mark.mikasa,
-    pytest.mark.sim,
-    pytest.mark.skipif(importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None
-                       or importlib.util.find_spec("torch") is None,
-                       reason="mani_skill / mikasa-robo-suite / torch not installed (bash scripts/setup.sh installs them)"),
+    *NEEDS_MIKASA,
+    pytest.mark.skipif(not installed("torch"), reason="torch not installed (bash scripts/setup.sh installs it)"),
 ]
 
 GOLDEN_PATH = Path(__file__).parent / "data" / "golden_mikasa.json"

@@ -6,19 +6,11 @@ three envs in all (one adapter, one per runner actor) and runs short RememberCol
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
+from sims import NEEDS_MIKASA
 
-pytestmark = [
-    pytest.mark.mikasa,
-    pytest.mark.sim,
-    pytest.mark.skipif(
-        importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None,
-        reason="mani_skill / mikasa-robo-suite not installed (bash scripts/setup.sh installs them)",
-    ),
-]
+pytestmark = NEEDS_MIKASA
 
 TASK = "RememberColor3-VLA-v0"
 

@@ -12,34 +12,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
 
 import numpy as np
 import pytest
+from sims import needs_mikasa
 
 from memarena.episode import EpisodeKey
 from memarena.reference.latents import ANSWER_KEYS, latent_for
 from memarena.registry import SUITES
-
-needs_mikasa = [
-    pytest.mark.mikasa,
-    pytest.mark.sim,
-    pytest.mark.skipif(
-        importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None,
-        reason="mani_skill / mikasa-robo-suite not installed (bash scripts/setup.sh installs them)",
-    ),
-]
-
-
-
-def sim(test):
-    for mark in needs_mikasa:
-        test = mark(test)
-    return test
-
 
 SEQ, BUNCH, RC = "SeqOfColors3-Long-VLA-v0", "BunchOfColors3-Long-VLA-v0", "RememberColor3-Long-VLA-v0"
 
@@ -184,7 +167,7 @@ def _frame(privileged: dict):
 
 
 @pytest.mark.parametrize("task", [RC, SEQ, BUNCH])
-@sim
+@needs_mikasa
 def test_every_cue_of_the_cards_seeds_is_sampled_at_two_fps(task):
     """Each cue (a colour of a sequence, the bunch, the RememberColor cube) lasts >= stride steps, so the
     fixed f_v clock samples it at least once: checked on the env's own draw for every protocol seed."""
@@ -206,7 +189,7 @@ def test_every_cue_of_the_cards_seeds_is_sampled_at_two_fps(task):
     assert min(shortest) >= stride, f"{task}: a cue of {min(shortest)} steps can fall between samples"
 
 
-@sim
+@needs_mikasa
 def test_the_executor_ceiling_solves_each_long_family(tmp_path):
     """With the true latent the executor solves RememberColor3-Long, SeqOfColors3-Long and
     BunchOfColors3-Long (seed 0): the long tasks are within reach of the executor the readers drive."""
@@ -223,7 +206,7 @@ def test_the_executor_ceiling_solves_each_long_family(tmp_path):
         assert acted["answer_reads"] > 0 and acted["answer_changes"] == 0
 
 
-@sim
+@needs_mikasa
 def test_a_long_recording_keeps_the_sampled_and_decision_steps_only(tmp_path):
     from memarena.reference.collect import collect, load_episode
 
@@ -276,7 +259,7 @@ def test_the_ceiling_needs_no_reader(tmp_path):
     assert ceiling.config.actor_options["latent"] == "true"
 
 
-@sim
+@needs_mikasa
 def test_a_run_of_the_whole_suite_is_told_which_tasks_the_shipped_readers_cover(tmp_path):
     """The shipped mikasa-long readers are trained on RememberColor3-Long and SeqOfColors3-Long: `memarena run
     --suite mikasa-long` says so before it starts, and an episode of another task is recorded as an

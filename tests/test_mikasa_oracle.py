@@ -5,8 +5,6 @@ Only the last test builds a real env (TakeItBack, ~25 steps); the rest need nump
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 from memarena.policies.actors.oracle_mikasa import (
@@ -17,6 +15,7 @@ from memarena.policies.actors.oracle_mikasa import (
     wrap,
     yaw_of,
 )
+from sims import needs_mikasa
 
 from memarena.episode import ActionSpec, EpisodeKey, Frame
 from memarena.errors import UsageError
@@ -144,10 +143,7 @@ def test_grab_comes_down_over_the_ball_then_closes_and_stops():
     assert o._phase == "stop" and a[6] == -1.0
 
 
-@pytest.mark.mikasa
-@pytest.mark.sim
-@pytest.mark.skipif(importlib.util.find_spec("mani_skill") is None or importlib.util.find_spec("mikasa_robo_suite") is None,
-                    reason="mani_skill / mikasa-robo-suite not installed (bash scripts/setup.sh installs them)")
+@needs_mikasa
 def test_oracle_takes_the_cube_there_and_back_on_a_real_env(tmp_path):
     from memarena.run import results
     from memarena.run.runner import RunConfig, run

@@ -552,3 +552,26 @@ def test_reference_actor_picks_the_shipped_checkpoint_from_the_context_type():
     read = actor.read_latent(ctxs[int(q[0])])
     assert actor.loaded.meta["memory"] == "native" and len(actor.checkpoint_sha256) == 64
     assert int(read) in (0, 1, 2)
+
+
+def test_a_checkpoint_file_is_read_once_per_version_and_again_once_it_is_rewritten(tmp_path, monkeypatch):
+    """Planning (the tasks a reader covers), the actor and a learned memory's weights read one
+    checkpoint: the file is parsed once, and a file rewritten in place is parsed anew."""
+    import hashlib
+    import os
+
+    import torch
+
+    from memarena.checkpoints import read_checkpoint
+
+    path = tmp_path / "reader.pt"
+    torch.save({"tasks": ["A"]}, path)
+    calls = []
+    real = torch.load
+    monkeypatch.setattr(torch, "load", lambda *a, **k: calls.append(1) or real(*a, **k))
+    first, sha = read_checkpoint(path)
+    assert read_checkpoint(str(path))[0] is first and len(calls) == 1
+    assert first["tasks"] == ["A"] and sha == hashlib.sha256(path.read_bytes()).hexdigest()
+    torch.save({"tasks": ["A", "B"]}, path)
+    os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 1))
+    assert read_checkpoint(path)[0]["tasks"] == ["A", "B"] and len(calls) == 2

@@ -493,6 +493,36 @@ def test_a_report_of_local_comparison_runs_scores_them_on_the_answers_their_rows
     assert "| native | 95 [76, 99] (n=20) | – |" in local  # 19 of 20 on the first answer; no probe of its reader
 
 
+def test_a_task_only_the_ceiling_ran_is_shown_apart_and_stays_out_of_the_interfaces_means(tmp_path):
+    """A task no reader was trained on has only the true-latent ceiling's rows: it gets its own table
+    (the executor alone), and the comparison's means and memory score pool the read tasks only, so the
+    ceiling's mean is over the same tasks as every reader's."""
+    from memarena.report import comparison
+
+    read, unread = "RememberColor3-VLA-v0", "RememberColor5-VLA-v0"
+    category = next(t.category for t in mikasa.CARD.tasks if t.name == read)
+    cells = {("ceiling", read): 20, ("current", read): 4, ("native", read): 19, ("ceiling", unread): 10}
+    for (label, task), k in cells.items():
+        for i in range(20):
+            write_row(tmp_path / f"run-{label}", _row(
+                f"run-{label}", "mikasa", task, category, i, "current" if label == "ceiling" else label, "reference",
+                i < k, checkpoint_sha256="" if label == "ceiling" else "abc",
+                info=json.dumps({"actor": {"answer_reads": 9, "answer_changes": 0}})))
+    result = render_report([tmp_path], tmp_path / "reports")
+    assert result.problems == []
+    local = (tmp_path / "reports" / "comparison.md").read_text().split("### Reproduced runs in this report")[1]
+    local = local.split("### Stored runs")[0]
+    table, apart = local.split("#### Tasks without a reader yet: the executor alone")
+    assert "| interface | RememberColor3 | mean |" in table and "RememberColor5" not in table
+    assert line_of(table, "ceiling").count("100 [84, 100] (n=20)") == 2  # RememberColor3 and its mean: 20 of 20
+    assert "| interface | RememberColor5 | mean |" in apart and "50 [30, 70] (n=20)" in apart
+    assert "No reader was trained on RememberColor5" in apart
+    from memarena.run.results import load_runs
+
+    rows, rest = comparison.reader_split(load_runs([tmp_path]).rows)
+    assert set(rows["task"]) == {read} and set(rest["task"]) == {unread} and len(rest) == 20
+
+
 def test_reproduced_comparison_runs_show_the_probe_of_the_reader_they_used_only(tmp_path):
     """The stored probe measured the shipped readers: a local run of the shipped native reader shows
     its probe accuracy, a run of another checkpoint shows none."""

@@ -7,7 +7,11 @@ lie in ``probe/<suite>/``.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import io
 from pathlib import Path
+from typing import Any
 
 from memarena.registry import SUITES
 
@@ -25,6 +29,25 @@ def resolve_checkpoint(checkpoint: str | Path) -> Path:
     if not path.exists() and (DIR / path).exists():
         return DIR / path
     return path
+
+
+def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], str]:
+    """The contents of a checkpoint file (``torch.load``, weights only, on the CPU) and its SHA-256 (hex).
+
+    Read once per file version (path, modification time, size) and process: the planner's coverage
+    check, the reference actor and a learned memory's weights all read the same file. The dict is
+    shared between callers: read it, copy what is kept (``load_state_dict`` copies)."""
+    path = Path(path).resolve()
+    stat = path.stat()
+    return _read(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=16)
+def _read(path: str, mtime_ns: int, size: int) -> tuple[dict[str, Any], str]:
+    import torch
+
+    data = Path(path).read_bytes()
+    return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True), hashlib.sha256(data).hexdigest()
 
 
 def shipped_checkpoint(suite: str, memory: str) -> Path:

@@ -39,7 +39,7 @@ from memarena.reference.latents import has_latent, latent_for
 from memarena.registry import SUITES, load_object
 from memarena.run.loop import run_episode
 from memarena.suites import MemoryConfig
-from memarena.window import is_sample
+from memarena.window import is_decision, is_sample
 
 TRAIN_SEED_START = 10_000
 PROBE_SEED_START = 20_000
@@ -90,7 +90,7 @@ def recorded(step: int, memory: MemoryConfig | None) -> bool:
     With stride 1 (or no configuration) that is every step."""
     if memory is None or memory.stride == 1:
         return True
-    return is_sample(step, memory.stride) or step % max(1, memory.execute_steps) == 0
+    return is_sample(step, memory.stride) or is_decision(step, memory.execute_steps)
 
 
 def record_episode(adapter: Any, oracle: Any, key: EpisodeKey, max_steps: int, motion: str,

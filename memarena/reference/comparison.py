@@ -12,7 +12,7 @@ import pandas as pd
 
 from memarena.checkpoints import SHIPPED_MEMORIES, shipped_checkpoint
 from memarena.reference.probe import probe
-from memarena.report.comparison import COMPARISON_DIR, RUN_COLUMNS, answer_changes
+from memarena.report.comparison import COMPARISON_DIR, NO_READER, RUN_COLUMNS, answer_changes
 from memarena.run.runner import RunConfig, run
 
 
@@ -45,14 +45,17 @@ def row_configs(suite: str = "mikasa") -> dict[str, dict]:
 
 
 def run_rows(labels: list[str], tasks: tuple[str, ...] = TASKS, episodes: int = 10, output: Path = Path("results/runs"),
-             suite: str = "mikasa", workers: int | str = "auto", log=print) -> list[Path]:
+             suite: str = "mikasa", workers: int | str = "auto", log=print,
+             readerless_tasks: tuple[str, ...] = ()) -> list[Path]:
     """Runs the comparison rows ``labels`` with the real runner (resumable: ``resume=True``; rows do
-    not depend on ``workers``)."""
+    not depend on ``workers``). The rows that read no checkpoint (oracle, ceiling) also run
+    ``readerless_tasks``, tasks no reader is trained on yet, after ``tasks``."""
     configs = row_configs(suite)
     dirs = []
     for label_ in labels:
         c = configs[label_]
-        s = run(RunConfig(suite=suite, tasks=tuple(tasks), episodes=episodes, output=Path(output),
+        planned = tuple(tasks) + (tuple(t for t in readerless_tasks if t not in tasks) if label_ in NO_READER else ())
+        s = run(RunConfig(suite=suite, tasks=planned, episodes=episodes, output=Path(output),
                           resume=True, workers=workers, run_name=f"comparison-{suite}-{label_}" + (f"-n{episodes}" if episodes != 10 else ""),
                           **c))
         log(f"{label_}: {s.successes}/{s.counted} successes ({s.errors} errors, {s.infra_errors} infra) in {s.run_dir}")
@@ -74,17 +77,20 @@ def probe_rows(data: Path, suite: str = "mikasa", interfaces: tuple[str, ...] = 
 
 
 def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: int, probe_data: Path, directory: Path,
-              output: Path = Path("results/runs"), mechanisms: bool = False, keep: bool = False, log=print) -> None:
+              output: Path = Path("results/runs"), mechanisms: bool = False, keep: bool = False,
+              readerless_tasks: tuple[str, ...] = (), log=print) -> None:
     """Runs (or resumes) the rows, probes the shipped readers on ``probe_data`` and writes the stored
     comparison under ``directory`` (with the mechanism tables when ``mechanisms``).
 
     ``keep=True`` runs only ``labels`` and keeps the other rows' stored runs (``runs.csv``): for a
     change that moves one interface alone, such as a retrained reader. Probes and mechanism tables
     are recomputed for every interface either way; those of unchanged readers come out as stored.
+    ``readerless_tasks``: tasks no reader is trained on yet, run by the oracle and ceiling rows alone
+    (the report shows them apart: :func:`memarena.report.comparison.reader_split`).
     """
     from memarena.run.results import load_runs
 
-    dirs = run_rows(labels, tasks, episodes, output, suite, log=log)
+    dirs = run_rows(labels, tasks, episodes, output, suite, log=log, readerless_tasks=readerless_tasks)
     rows = load_runs(dirs).rows
     if keep and (Path(directory) / "runs.csv").exists():
         rows = rows.assign(answer_changes=rows["info"].map(answer_changes)).drop(columns="info")

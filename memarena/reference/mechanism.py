@@ -33,7 +33,7 @@ from memarena.reference.collect import episode_files, load_episode
 from memarena.reference.latents import latent_for
 from memarena.reference.train import cue_phases, cued, episode_frames, query_steps
 from memarena.registry import MEMORY, SUITES
-from memarena.window import is_sample
+from memarena.window import is_decision, is_sample
 
 
 def cue_spans(ep: dict) -> list[tuple[int, int]]:
@@ -69,7 +69,7 @@ def retrieval_coverage(data: Path | list[Path], suite: str, k: int = 8, tasks: l
             mem.write(frame)
             if is_sample(step, config.stride):
                 sample_step.append(step)
-            if step in query and step % n_e == 0:
+            if step in query and is_decision(step, n_e):
                 picked = [sample_step[i] for i in mem.picks()]
                 hits = [any(a <= s < b for s in picked) for a, b in spans]
                 rows.append({"task": ep["meta"]["task"], "episode": f.stem, "step": step, "covered": all(hits),
@@ -106,7 +106,7 @@ def answer_steps(ep: dict, n_e: int) -> np.ndarray:
     """Frame indices of the decisions (``step % n_e == 0``) after the cue task's answer phase began."""
     cue, empty = cue_phases(ep)
     steps = np.asarray(ep["steps"])
-    return np.arange(len(steps))[(steps > cue + empty + 1) & (steps % n_e == 0)]
+    return np.arange(len(steps))[(steps > cue + empty + 1) & is_decision(steps, n_e)]
 
 
 def answer_reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | str | None = None,

@@ -55,12 +55,14 @@ from typing import Any
 
 import numpy as np
 
+from memarena.checkpoints import read_checkpoint
 from memarena.episode import EpisodeKey, Frame
 from memarena.errors import UsageError
 from memarena.reference.collect import episode_files, load_episode, load_privileged
 from memarena.reference.latents import LatentSpec, heads_for, latent_for
 from memarena.registry import MEMORY, SUITES
 from memarena.suites import MemoryConfig, memory_config_hash, stable_hash
+from memarena.window import is_decision
 
 LEARNED = ("compression", "recurrent")
 
@@ -169,7 +171,7 @@ def make_memory(name: str, options: dict[str, Any] | None = None, module: Any = 
 def decision_frames(ep: dict[str, Any], config: MemoryConfig) -> np.ndarray:
     """Frame indices of a run's decisions in a recorded episode: the steps ``t % n_e == 0``, where the
     reference actor reads its memory (``n_e`` = ``config.execute_steps``; the executor follows in between)."""
-    return np.flatnonzero(np.asarray(ep["steps"]) % max(1, int(config.execute_steps)) == 0)
+    return np.flatnonzero(is_decision(np.asarray(ep["steps"]), config.execute_steps))
 
 
 def read_frames(memory: Any, ep: dict[str, Any], config: MemoryConfig) -> np.ndarray:
@@ -546,16 +548,13 @@ class Loaded:
 
 
 def load(path: Path | str) -> Loaded:
-    import torch
-
     from memarena.reference.reader import Reader, ReaderConfig
 
     path = Path(path)
-    raw = torch.load(path, map_location="cpu", weights_only=True)
+    raw, sha = read_checkpoint(path)
     rcfg = ReaderConfig(**json.loads(raw["reader_config"]))
     reader = Reader(rcfg)
     reader.load_state_dict(raw["reader"])
     reader.eval()
     meta = {k: v for k, v in raw.items() if k not in ("reader", "state_dict")}
-    sha = hashlib.sha256(path.read_bytes()).hexdigest()
     return Loaded(reader, meta, raw.get("state_dict"), sha, path)

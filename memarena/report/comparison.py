@@ -78,6 +78,21 @@ def label(row: pd.Series) -> str:
     return str(row["policy"])
 
 
+NO_READER = ("oracle", "ceiling")  # the rows that read no checkpoint
+
+
+def reader_split(rows: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``rows`` split by task: the rows of the tasks some reader ran on (the comparison proper), and
+    those of the tasks only the oracle or the true-latent ceiling ran on (no reader trained for them
+    yet). A task without a reader has no floor, so it cannot count; kept apart, it also stays out of
+    the interfaces' means, which would otherwise pool the ceiling over more tasks than the readers."""
+    if rows.empty:
+        return rows, rows
+    read = set(rows.loc[~rows.apply(label, axis=1).isin(NO_READER), "task"])
+    on = rows["task"].isin(read)
+    return rows[on], rows[~on]
+
+
 def _short(task: str) -> str:
     return task.replace("-VLA-v0", "")
 

@@ -109,6 +109,32 @@ def frame_markdown(df: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def _table_section(heading: str, rows: pd.DataFrame, probe: pd.DataFrame | None, checks_heading: str,
+                   interventions: bool = False) -> list[str]:
+    """The comparison of the run ``rows`` under ``heading``: the table of the tasks some reader ran on,
+    the tasks that count and the memory score over them (and the probes under interventions), then
+    the true-latent ceiling alone on the tasks no reader ran on
+    (:func:`memarena.report.comparison.reader_split`)."""
+    read, unread = comparison.reader_split(rows)
+    out = [f"\n### {heading}\n"]
+    if not read.empty:
+        table = comparison.comparison_table(read, probe)
+        out.append("\n" + comparison.to_markdown(table) + "\n")
+        checks = comparison.checks_markdown(table)
+        if checks:
+            out.append(f"\n#### {checks_heading}\n\n" + checks + "\n")
+        masked = comparison.interventions_markdown(table) if interventions else ""
+        if masked:
+            out.append("\n#### Probes under history interventions\n\n" + masked + "\n")
+    if not unread.empty:
+        tasks = ", ".join(comparison._short(t) for t in dict.fromkeys(unread["task"]))
+        out.append("\n#### Tasks without a reader yet: the executor alone\n\n"
+                   + comparison.to_markdown(comparison.comparison_table(unread)) + "\n\n"
+                   f"No reader was trained on {tasks}, so these tasks have no floor and do not count yet. The "
+                   "rows say whether the executor can succeed there when it is given the true latent.\n")
+    return out
+
+
 def comparison_markdown(rows: pd.DataFrame) -> str:
     """The controlled comparisons of interfaces on MIKASA, one section per suite
     (:data:`memarena.report.comparison.STORED`): from local reference-reader runs of that suite when
@@ -119,21 +145,13 @@ def comparison_markdown(rows: pd.DataFrame) -> str:
         stored, probe = comparison.load_stored(store) if (store / "runs.csv").exists() else (None, None)
         section = []
         if not local.empty:
-            table = comparison.comparison_table(local, None if probe is None else comparison.probe_of(local, probe))
-            section.append("\n### Reproduced runs in this report\n\n" + comparison.to_markdown(table) + "\n")
-            checks = comparison.checks_markdown(table)
-            if checks:
-                section.append("\n#### Which tasks count (reproduced runs)\n\n" + checks + "\n")
+            section += _table_section("Reproduced runs in this report", local,
+                                      None if probe is None else comparison.probe_of(local, probe),
+                                      "Which tasks count (reproduced runs)")
         if stored is not None:
             runs = ", ".join(sorted(stored["run_id"].unique()))
-            table = comparison.comparison_table(stored, probe)
-            section.append(f"\n### Stored runs (`results/{store.name}/`, runs {runs})\n\n" + comparison.to_markdown(table) + "\n")
-            checks = comparison.checks_markdown(table)
-            if checks:
-                section.append("\n#### Which tasks count\n\n" + checks + "\n")
-            masked = comparison.interventions_markdown(table)
-            if masked:
-                section.append("\n#### Probes under history interventions\n\n" + masked + "\n")
+            section += _table_section(f"Stored runs (`results/{store.name}/`, runs {runs})", stored, probe,
+                                      "Which tasks count", interventions=True)
             for name, heading in comparison.MECHANISMS.items():
                 if (store / name).exists():
                     section.append(f"\n#### {heading} (`results/{store.name}/{name}`)\n\n"

@@ -79,7 +79,7 @@ def _figures(board: dict, tables: list[Table], stored: dict[str, tuple[pd.DataFr
     radar = plots.radar_data(board)
     figures = {"radar": (plots.radar(radar), radar)}
     for suite, (rows, probe) in stored.items():
-        data = plots.interface_data(comparison.comparison_table(rows, probe))
+        data = plots.interface_data(comparison.comparison_table(comparison.reader_split(rows)[0], probe))
         figures[comparison.STORED[suite].figure] = (plots.interfaces(data, title=comparison.STORED[suite].figure_title), data)
     robomme = next((t for t in tables if t.table == "tab:robomme"), None)
     if robomme is not None:

@@ -275,9 +275,9 @@ class ReferenceActor(ActorBase):
         path = _checkpoint_path(suite.name, actor_options.get("checkpoint"), actor_options.get("memory"))
         if not path.exists():
             return None
-        import torch
+        from memarena.checkpoints import read_checkpoint
 
-        return path.name, tuple(torch.load(path, map_location="cpu", weights_only=True).get("tasks", ()))
+        return path.name, tuple(read_checkpoint(path)[0].get("tasks", ()))
 
     def check_task(self, task: str) -> None:
         """Raises :class:`TaskNotCovered` where the loaded reader was not trained on ``task``."""
