@@ -572,6 +572,31 @@ def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solve
     assert comparison.task_checks(table).set_index("task").loc["SeqOfColors3-Long", "counts"]
 
 
+READERLESS_LONG = ("RememberColor5-Long", "RememberColor9-Long", "SeqOfColors5-Long", "BunchOfColors3-Long",
+                   "BunchOfColors5-Long")
+
+
+def test_the_stored_long_comparison_runs_the_ceiling_on_every_card_task_and_shows_the_readerless_ones_apart(tmp_path):
+    """The true-latent ceiling ran all seven mikasa-long card tasks (n = 20 each); the five no reader is
+    trained on are the executor's alone, in their own table, and stay out of the comparison proper and
+    its memory score."""
+    from memarena.report import comparison
+    from memarena.report.render import render_report
+
+    rows, probe = comparison.load_stored(comparison.COMPARISON_LONG_DIR)
+    read, unread = comparison.reader_split(rows)
+    assert {comparison._short(t) for t in unread["task"]} == set(READERLESS_LONG)
+    assert {comparison._short(t) for t in read["task"]} == {"RememberColor3-Long", "SeqOfColors3-Long"}
+    assert set(unread.apply(comparison.label, axis=1)) == {"ceiling"}
+    assert (unread.groupby("task").size() == 20).all() and (unread["status"] == "ok").all()
+    text = (render_report([tmp_path / "no-runs"], tmp_path / "rep"), (tmp_path / "rep" / "comparison.md").read_text())[1]
+    long_ = text.split("## MIKASA-Robo long-horizon tasks (`mikasa-long`)")[1]
+    main, apart = long_.split("#### Tasks without a reader yet: the executor alone")
+    assert not any(t in main for t in READERLESS_LONG)
+    assert all(t in apart.split("####")[0] for t in READERLESS_LONG)
+    assert "pooled over RememberColor3-Long, SeqOfColors3-Long)" in main
+
+
 def test_the_stored_short_comparison_scores_remembercolor_on_first_answers_and_leaves_intercept_out():
     """RememberColor's rows record the actor's answers; InterceptMedium's continuous latent has none to
     count, so it stays on success, and its ceiling is not above its floor."""

@@ -15,6 +15,9 @@ from memarena.reference.probe import probe
 from memarena.report.comparison import COMPARISON_DIR, NO_READER, RUN_COLUMNS, answer_changes
 from memarena.run.runner import RunConfig, run
 
+# the ceiling's and the floor's rows share policy and actor: run_id makes the stored order one order
+RUN_ORDER = ["policy", "actor", "task", "episode_index", "run_id"]
+
 
 def store(rows: pd.DataFrame, probe: pd.DataFrame, directory: Path = COMPARISON_DIR) -> None:
     """Writes the stored form the report reads (:mod:`memarena.report.comparison`)."""
@@ -22,7 +25,7 @@ def store(rows: pd.DataFrame, probe: pd.DataFrame, directory: Path = COMPARISON_
     directory.mkdir(parents=True, exist_ok=True)
     rows = rows.assign(answer_changes=rows["info"].map(answer_changes)) if "info" in rows else rows
     cols = [c for c in RUN_COLUMNS if c in rows.columns]
-    rows[cols].sort_values(["policy", "actor", "task", "episode_index"]).to_csv(directory / "runs.csv", index=False)
+    rows[cols].sort_values(RUN_ORDER).to_csv(directory / "runs.csv", index=False)
     probe.to_csv(directory / "probe.csv", index=False)
 
 
