@@ -422,6 +422,7 @@ class FakeOpenPIServer:
         from websockets.sync.server import serve
 
         self.seen: list[dict] = []
+        self.connections: list = []
         self.fail_on_call, self.horizon, self.width = fail_on_call, horizon, width
         self.server = serve(self.handler, "127.0.0.1", 0, compression=None, max_size=None)
         self.url = f"ws://127.0.0.1:{self.server.socket.getsockname()[1]}"
@@ -432,6 +433,7 @@ class FakeOpenPIServer:
         from openpi_client.msgpack_numpy import packb as ref_packb
         from openpi_client.msgpack_numpy import unpackb as ref_unpackb
 
+        self.connections.append(ws)
         ws.send(ref_packb({"name": "fake-pi0", "action_horizon": self.horizon}))
         while True:
             try:
@@ -450,6 +452,11 @@ class FakeOpenPIServer:
                 ws.send(traceback.format_exc())
                 ws.close(1011, "Internal server error")
                 return
+
+    def drop(self) -> None:
+        """Closes every open connection as a server's keepalive does when its pings go unanswered."""
+        for ws in self.connections:
+            ws.close(1011, "keepalive ping timeout")
 
     def close(self) -> None:
         self.server.shutdown()
@@ -501,6 +508,31 @@ def test_openpi_server_errors_and_width_mismatches_are_failure_reasons(openpi_se
     assert not rows["success"].any() and rows["failure_reason"].str.contains("trim_actions").all()
     rows = _run(tmp_path, "openpi", "pi-trim", actor_options={"url": wide.url, "trim_actions": True})
     assert rows["success"].all()
+
+
+def test_a_connection_the_server_dropped_between_episodes_is_remade_before_the_next_one_starts(openpi_server):
+    """Building a simulator can hold the GIL for tens of seconds, so the client cannot answer the
+    server's keepalive pings and the server drops the idle connection: the next episode finds that
+    out with a ping at its start and reconnects, instead of failing on its first request."""
+    from memarena.policies.actors.openpi import OpenPIActor
+    from toy import SUITE, ToyAdapter
+
+    from memarena.episode import Frame
+
+    srv = openpi_server()
+    actor = OpenPIActor(SUITE, url=srv.url, timeout_s=5)
+    frame = Frame(0, 0.0, np.full((4, 4, 3), 120, np.uint8), {"wrist": np.zeros((4, 4, 3), np.uint8)},
+                  np.zeros(1, np.float32), {"cue": 2})
+    ctx = VideoContext(frames=np.zeros((1, 4, 4, 3), np.uint8))
+    actor.reset(SUITE.card.key("cue", 0), "x", ToyAdapter.action_spec)
+    assert actor.act(ctx, frame)[0].tolist() == [2.0]
+    srv.drop()
+    actor.reset(SUITE.card.key("cue", 1), "x", ToyAdapter.action_spec)
+    assert actor.act(ctx, frame)[0].tolist() == [2.0]
+    assert len(srv.connections) == 2  # one new connection, made at the episode's start
+    actor.reset(SUITE.card.key("cue", 2), "x", ToyAdapter.action_spec)  # a live connection is kept
+    assert len(srv.connections) == 2
+    actor.close()
 
 
 def test_the_runs_memory_reaches_the_openpi_model_and_a_map_without_it_is_refused(openpi_server, tmp_path):

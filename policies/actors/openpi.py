@@ -228,7 +228,7 @@ class OpenPIActor(ActorBase):
 
     def reset(self, key: EpisodeKey, instruction: str, action_spec: ActionSpec) -> None:
         super().reset(key, instruction, action_spec)
-        if not self.link.connected:
+        if not self.link.alive(self.link.connect_timeout_s):
             self._connect()
 
     def render_demand(self, decision: bool) -> RenderRequest:

@@ -118,6 +118,24 @@ class WebSocketLink:
     def connected(self) -> bool:
         return self.ws is not None
 
+    def alive(self, timeout_s: float) -> bool:
+        """Whether the connection still answers a ping within ``timeout_s`` seconds; a dead one is
+        closed. A connection left idle while a simulator is built can be dropped by the server's
+        keepalive: building a SAPIEN scene holds the GIL for tens of seconds on a loaded CPU, so this
+        process cannot answer the server's pings meanwhile. An episode checks this before it starts."""
+        if self.ws is None:
+            return False
+        try:
+            from websockets.protocol import State
+
+            kwargs = {"ack_on_close": True} if "ack_on_close" in inspect.signature(self.ws.ping).parameters else {}
+            if self.ws.ping(**kwargs).wait(timeout_s) and self.ws.state is State.OPEN:
+                return True
+        except Exception:  # noqa: BLE001 - closed, reset, broken pipe: all dead
+            pass
+        self.close()
+        return False
+
     def send(self, data: bytes) -> None:
         if self.ws is None:
             raise RemoteError(f"not connected to the {self.what} at {self.url}")
@@ -269,7 +287,7 @@ class RemoteActor(ActorBase):
             except RemoteError:
                 pass
         self._episode_open = False
-        if not self.link.connected:
+        if not self.link.alive(self.link.connect_timeout_s):
             self._connect()
         msg = {"type": "episode_start", "v": wire.PROTOCOL_VERSION, "key": key.as_dict(), "instruction": instruction,
                "action_spec": dataclasses.asdict(action_spec), "memory_config": dataclasses.asdict(self.suite.memory)}
