@@ -36,6 +36,33 @@ def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, mon
     assert redone["answer_changes"].iloc[0] == 3 and np.isnan(redone["answer_changes"].iloc[1])
 
 
+def test_rows_that_read_no_checkpoint_can_be_added_without_replaying_the_probes(tmp_path, monkeypatch):
+    """``probes=False`` keeps the stored probe table byte for byte (no probe set is replayed), and with no
+    stored table to keep it refuses before a single episode runs."""
+    import pandas as pd
+    import pytest
+
+    from memarena.reference import comparison
+    from memarena.run import results
+
+    ran = []
+    monkeypatch.setattr(comparison, "run_rows", lambda labels, *a, **k: ran.append(labels) or [tmp_path / "run"])
+    with pytest.raises(FileNotFoundError, match="probe.csv"):
+        comparison.reproduce("mikasa", ["ceiling"], ("T",), 2, tmp_path, tmp_path, probes=False, log=lambda m: None)
+    assert ran == []
+
+    stored_probe = b"memory,task,chance\nnative,T,0.001984126984126984\n"  # a float CSV round-trips inexactly
+    (tmp_path / "probe.csv").write_bytes(stored_probe)
+    fresh = pd.DataFrame([{c: None for c in comparison.RUN_COLUMNS} | {"run_id": "comparison-ceiling", "policy": "ceiling",
+                                                                       "actor": "reference", "task": "T",
+                                                                       "episode_index": 0, "info": "{}"}])
+    monkeypatch.setattr(results, "load_runs", lambda dirs: type("Loaded", (), {"rows": fresh})())
+    monkeypatch.setattr(comparison, "probe_rows", lambda data, suite: pytest.fail("the probe set was replayed"))
+    comparison.reproduce("mikasa", ["ceiling"], ("T",), 1, tmp_path, tmp_path, probes=False, log=lambda m: None)
+    assert ran == [["ceiling"]]
+    assert (tmp_path / "probe.csv").read_bytes() == stored_probe
+
+
 def test_tasks_without_a_reader_are_run_by_the_rows_that_read_no_checkpoint_alone(tmp_path, monkeypatch):
     """``readerless_tasks`` go to the oracle and ceiling rows, after the comparison's tasks; a reader's
     row plans the comparison's tasks only, and a task given in both is planned once."""

@@ -585,11 +585,12 @@ def test_the_stored_long_comparison_runs_the_ceiling_on_every_card_task_and_show
 
     rows, probe = comparison.load_stored(comparison.COMPARISON_LONG_DIR)
     read, unread = comparison.reader_split(rows)
-    assert {comparison._short(t) for t in unread["task"]} == set(READERLESS_LONG)
-    assert {comparison._short(t) for t in read["task"]} == {"RememberColor3-Long", "SeqOfColors3-Long"}
+    assert {comparison.short_task(t) for t in unread["task"]} == set(READERLESS_LONG)
+    assert {comparison.short_task(t) for t in read["task"]} == {"RememberColor3-Long", "SeqOfColors3-Long"}
     assert set(unread.apply(comparison.label, axis=1)) == {"ceiling"}
     assert (unread.groupby("task").size() == 20).all() and (unread["status"] == "ok").all()
-    text = (render_report([tmp_path / "no-runs"], tmp_path / "rep"), (tmp_path / "rep" / "comparison.md").read_text())[1]
+    render_report([tmp_path / "no-runs"], tmp_path / "rep")
+    text = (tmp_path / "rep" / "comparison.md").read_text()
     long_ = text.split("## MIKASA-Robo long-horizon tasks (`mikasa-long`)")[1]
     main, apart = long_.split("#### Tasks without a reader yet: the executor alone")
     assert not any(t in main for t in READERLESS_LONG)

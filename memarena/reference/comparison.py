@@ -19,14 +19,16 @@ from memarena.run.runner import RunConfig, run
 RUN_ORDER = ["policy", "actor", "task", "episode_index", "run_id"]
 
 
-def store(rows: pd.DataFrame, probe: pd.DataFrame, directory: Path = COMPARISON_DIR) -> None:
-    """Writes the stored form the report reads (:mod:`memarena.report.comparison`)."""
+def store(rows: pd.DataFrame, probe: pd.DataFrame | None, directory: Path = COMPARISON_DIR) -> None:
+    """Writes the stored form the report reads (:mod:`memarena.report.comparison`); ``probe=None``
+    leaves the stored probe table as it is, byte for byte."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     rows = rows.assign(answer_changes=rows["info"].map(answer_changes)) if "info" in rows else rows
     cols = [c for c in RUN_COLUMNS if c in rows.columns]
     rows[cols].sort_values(RUN_ORDER).to_csv(directory / "runs.csv", index=False)
-    probe.to_csv(directory / "probe.csv", index=False)
+    if probe is not None:
+        probe.to_csv(directory / "probe.csv", index=False)
 
 
 
@@ -81,7 +83,7 @@ def probe_rows(data: Path, suite: str = "mikasa", interfaces: tuple[str, ...] = 
 
 def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: int, probe_data: Path, directory: Path,
               output: Path = Path("results/runs"), mechanisms: bool = False, keep: bool = False,
-              readerless_tasks: tuple[str, ...] = (), log=print) -> None:
+              readerless_tasks: tuple[str, ...] = (), probes: bool = True, log=print) -> None:
     """Runs (or resumes) the rows, probes the shipped readers on ``probe_data`` and writes the stored
     comparison under ``directory`` (with the mechanism tables when ``mechanisms``).
 
@@ -90,16 +92,21 @@ def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: i
     are recomputed for every interface either way; those of unchanged readers come out as stored.
     ``readerless_tasks``: tasks no reader is trained on yet, run by the oracle and ceiling rows alone
     (the report shows them apart: :func:`memarena.report.comparison.reader_split`).
+    ``probes=False`` keeps the stored probe table instead of replaying the probe set: for rows that
+    read no checkpoint (oracle, ceiling), whose runs cannot move a probe.
     """
     from memarena.run.results import load_runs
 
+    stored_probe = Path(directory) / "probe.csv"
+    if not probes and not stored_probe.exists():  # before any episode runs
+        raise FileNotFoundError(f"probes=False keeps the stored probe table, and {stored_probe} does not exist")
     dirs = run_rows(labels, tasks, episodes, output, suite, log=log, readerless_tasks=readerless_tasks)
     rows = load_runs(dirs).rows
     if keep and (Path(directory) / "runs.csv").exists():
         rows = rows.assign(answer_changes=rows["info"].map(answer_changes)).drop(columns="info")
         stored = pd.read_csv(Path(directory) / "runs.csv")
         rows = pd.concat([stored[~stored["run_id"].isin(set(rows["run_id"]))], rows], ignore_index=True)
-    store(rows, probe_rows(Path(probe_data), suite), directory)
+    store(rows, probe_rows(Path(probe_data), suite) if probes else None, directory)
     if mechanisms:
         from memarena.reference.mechanism import measure
 

@@ -93,8 +93,18 @@ def reader_split(rows: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     return rows[on], rows[~on]
 
 
-def _short(task: str) -> str:
+def short_task(task: str) -> str:
+    """A task id as the tables print it: without the "-VLA-v0" tail."""
     return task.replace("-VLA-v0", "")
+
+
+def readerless_markdown(unread: pd.DataFrame) -> str:
+    """The executor's table on the tasks no reader ran on (the second part of :func:`reader_split`),
+    with the sentence that says why they do not count yet."""
+    tasks = ", ".join(short_task(t) for t in dict.fromkeys(unread["task"]))
+    return (to_markdown(comparison_table(unread)) + "\n\n"
+            f"No reader was trained on {tasks}, so these tasks have no floor and do not count yet. The "
+            "rows say whether the executor can succeed there when it is given the true latent.\n")
 
 
 def _rate(k: int, n: int, prefix: str = "") -> dict:
@@ -173,12 +183,12 @@ def comparison_table(rows: pd.DataFrame, probe: pd.DataFrame | None = None) -> p
         ok["answer_changes"] = ok["info"].map(answer_changes)
     out = []
     for (iface, task), g in ok.groupby(["interface", "task"]):
-        out.append({"interface": iface, "task": _short(task), **_rate(int(g["success"].astype(bool).sum()), len(g)),
+        out.append({"interface": iface, "task": short_task(task), **_rate(int(g["success"].astype(bool).sum()), len(g)),
                     **_first_answer(g)})
     table = pd.DataFrame(out, columns=["interface", "task", "n", "successes", "success", "ci_low", "ci_high", *FIRST])
     if probe is not None and len(probe):
         p = probe.copy()
-        p["task"] = p["task"].map(_short)
+        p["task"] = p["task"].map(short_task)
         p["intervention"] = p["intervention"].fillna("none")
         if "rmse" not in p:
             p["rmse"] = float("nan")

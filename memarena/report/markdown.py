@@ -127,11 +127,7 @@ def _table_section(heading: str, rows: pd.DataFrame, probe: pd.DataFrame | None,
         if masked:
             out.append("\n#### Probes under history interventions\n\n" + masked + "\n")
     if not unread.empty:
-        tasks = ", ".join(comparison._short(t) for t in dict.fromkeys(unread["task"]))
-        out.append("\n#### Tasks without a reader yet: the executor alone\n\n"
-                   + comparison.to_markdown(comparison.comparison_table(unread)) + "\n\n"
-                   f"No reader was trained on {tasks}, so these tasks have no floor and do not count yet. The "
-                   "rows say whether the executor can succeed there when it is given the true latent.\n")
+        out.append("\n#### Tasks without a reader yet: the executor alone\n\n" + comparison.readerless_markdown(unread))
     return out
 
 

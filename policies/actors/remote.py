@@ -24,6 +24,7 @@ since the previous decision and the server's memory sees exactly what an in-proc
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import time
 from typing import Any
@@ -97,6 +98,13 @@ def ws_connect(url: str, **kwargs: Any) -> Any:
     return connect(url, **kwargs)
 
 
+@functools.cache
+def ping_options(connection_type: type) -> dict[str, Any]:
+    """Keyword arguments for ``connection.ping``: ``ack_on_close`` (newer websockets) makes a ping on a
+    connection that closes meanwhile return at once instead of waiting out its timeout."""
+    return {"ack_on_close": True} if "ack_on_close" in inspect.signature(connection_type.ping).parameters else {}
+
+
 class WebSocketLink:
     """A blocking request/reply connection with per-call timeouts; any failure becomes RemoteError."""
 
@@ -128,8 +136,7 @@ class WebSocketLink:
         try:
             from websockets.protocol import State
 
-            kwargs = {"ack_on_close": True} if "ack_on_close" in inspect.signature(self.ws.ping).parameters else {}
-            if self.ws.ping(**kwargs).wait(timeout_s) and self.ws.state is State.OPEN:
+            if self.ws.ping(**ping_options(type(self.ws))).wait(timeout_s) and self.ws.state is State.OPEN:
                 return True
         except Exception:  # noqa: BLE001 - closed, reset, broken pipe: all dead
             pass
