@@ -25,7 +25,7 @@ def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, mon
         success=False, steps=99, info=['{"actor": {"answer_changes": 3}}', "{}"])
     monkeypatch.setattr(comparison, "run_rows", lambda labels, *a, **k: [tmp_path / "run"])
     monkeypatch.setattr(results, "load_runs", lambda dirs: type("Loaded", (), {"rows": fresh})())
-    monkeypatch.setattr(comparison, "probe_rows", lambda data, suite: pd.DataFrame({"memory": ["recurrent"]}))
+    monkeypatch.setattr(comparison, "probe_rows", lambda data, suite, **k: pd.DataFrame({"memory": ["recurrent"]}))
     comparison.reproduce("mikasa", ["recurrent"], ("T",), 2, tmp_path, tmp_path, keep=True, log=lambda m: None)
     out = pd.read_csv(tmp_path / "runs.csv")
     assert len(out) == 4
@@ -57,7 +57,7 @@ def test_rows_that_read_no_checkpoint_can_be_added_without_replaying_the_probes(
                                                                        "actor": "reference", "task": "T",
                                                                        "episode_index": 0, "info": "{}"}])
     monkeypatch.setattr(results, "load_runs", lambda dirs: type("Loaded", (), {"rows": fresh})())
-    monkeypatch.setattr(comparison, "probe_rows", lambda data, suite: pytest.fail("the probe set was replayed"))
+    monkeypatch.setattr(comparison, "probe_rows", lambda data, suite, **k: pytest.fail("the probe set was replayed"))
     comparison.reproduce("mikasa", ["ceiling"], ("T",), 1, tmp_path, tmp_path, probes=False, log=lambda m: None)
     assert ran == [["ceiling"]]
     assert (tmp_path / "probe.csv").read_bytes() == stored_probe
@@ -81,3 +81,61 @@ def test_tasks_without_a_reader_are_run_by_the_rows_that_read_no_checkpoint_alon
     assert planned == {"comparison-mikasa-long-ceiling-n20": ("A", "B", "C"),
                        "comparison-mikasa-long-native-n20": ("A", "B"),
                        "comparison-mikasa-long-oracle-n20": ("A", "B", "C")}
+
+
+def test_a_folder_of_retrained_readers_is_run_under_its_own_run_names(tmp_path, monkeypatch):
+    """``checkpoints=DIR`` points every reader row at the file of the shipped name in DIR (the actor's
+    checkpoint, and a learned memory's weights), under run names that end with DIR's name, so its
+    rows never resume into the shipped readers' runs; the rows that read no checkpoint are unchanged."""
+    from memarena.checkpoints import shipped_checkpoint
+    from memarena.reference import comparison
+
+    staged = tmp_path / "retrained"
+    configs = {}
+
+    def fake_run(config):
+        configs[config.run_name] = config
+        return type("Summary", (), {"successes": 0, "counted": 0, "errors": 0, "infra_errors": 0,
+                                    "run_dir": tmp_path / config.run_name})()
+
+    monkeypatch.setattr(comparison, "run", fake_run)
+    comparison.run_rows(["ceiling", "native", "compression"], ("A",), 20, tmp_path, "mikasa-long",
+                        checkpoints=staged, log=lambda m: None)
+    assert set(configs) == {"comparison-mikasa-long-ceiling-n20", "comparison-mikasa-long-native-n20-retrained",
+                            "comparison-mikasa-long-compression-n20-retrained"}
+    assert configs["comparison-mikasa-long-ceiling-n20"].actor_options == {"latent": "true"}
+    native = configs["comparison-mikasa-long-native-n20-retrained"]
+    assert native.actor_options == {"memory": "native", "checkpoint": str(staged / "mikasa-long-native.pt")}
+    compression = configs["comparison-mikasa-long-compression-n20-retrained"]
+    assert compression.actor_options["checkpoint"] == compression.memory_options["checkpoint"] \
+        == str(staged / "mikasa-long-compression.pt")
+    shipped = comparison.row_configs("mikasa-long")
+    assert shipped["native"]["actor_options"] == {"memory": "native"}
+    assert shipped["compression"]["memory_options"] == {"checkpoint": str(shipped_checkpoint("mikasa-long", "compression"))}
+
+
+def test_a_folder_holding_the_shipped_readers_probes_as_they_do(tmp_path):
+    """The probe replay reads the folder's files: copies of the shipped readers give the shipped probe
+    rows, on the real held-out episodes."""
+    import shutil
+
+    import pandas as pd
+
+    from memarena.checkpoints import DIR, shipped_checkpoint
+    from memarena.reference import comparison
+
+    staged = tmp_path / "copies"
+    staged.mkdir()
+    shutil.copy(shipped_checkpoint("mikasa-long", "retrieval"), staged)
+    data = DIR / "probe" / "mikasa-long"
+    got = comparison.probe_rows(data, "mikasa-long", ("retrieval",), ("none",), checkpoints=staged)
+    want = comparison.probe_rows(data, "mikasa-long", ("retrieval",), ("none",))
+    pd.testing.assert_frame_equal(got, want)
+    assert len(got) == 2 and set(got["checkpoint_sha256"]) == {want["checkpoint_sha256"].iloc[0]}
+    (staged / "mikasa-long-retrieval.pt").unlink()
+    try:
+        comparison.probe_rows(data, "mikasa-long", ("retrieval",), ("none",), checkpoints=staged)
+    except Exception as exc:  # a missing file is named, not replaced by the shipped one
+        assert "copies/mikasa-long-retrieval.pt" in str(exc)
+    else:
+        raise AssertionError("a folder without the reader fell back to the shipped one")

@@ -50,10 +50,11 @@ def _read(path: str, mtime_ns: int, size: int) -> tuple[dict[str, Any], str]:
     return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True), hashlib.sha256(data).hexdigest()
 
 
-def shipped_checkpoint(suite: str, memory: str) -> Path:
-    """The shipped checkpoint of ``suite``'s reader through ``memory`` (the file may not exist)."""
+def shipped_checkpoint(suite: str, memory: str, directory: Path | None = None) -> Path:
+    """The shipped checkpoint of ``suite``'s reader through ``memory`` (the file may not exist);
+    with ``directory``, the file of the same name there (a set of readers not shipped yet)."""
     prefix = (SUITES.get(suite).checkpoints if suite in SUITES else None) or suite
-    return DIR / f"{prefix}-{memory}.pt"
+    return (Path(directory) if directory is not None else DIR) / f"{prefix}-{memory}.pt"
 
 
 # the interfaces a suite's shipped readers are named by (``<prefix>-<memory>.pt``)

@@ -36,54 +36,64 @@ TASKS = ("RememberColor3-VLA-v0", "RememberColor5-VLA-v0", "RememberColor9-VLA-v
 INTERFACES = SHIPPED_MEMORIES  # every interface with a shipped reader is a row
 
 
-def row_configs(suite: str = "mikasa") -> dict[str, dict]:
-    """The comparison's runs: label -> RunConfig fields (policy, actor, actor/memory options)."""
+def row_configs(suite: str = "mikasa", checkpoints: Path | None = None) -> dict[str, dict]:
+    """The comparison's runs: label -> RunConfig fields (policy, actor, actor/memory options). The
+    readers are the shipped ones, or with ``checkpoints`` the files of the same names in that folder."""
     rows: dict[str, dict] = {
         "oracle": {"policy": "current", "actor": "oracle"},
         "ceiling": {"policy": "current", "actor": "reference", "actor_options": {"latent": "true"}},
     }
     for m in INTERFACES:
-        ckpt = str(shipped_checkpoint(suite, m))
-        rows[m] = {"policy": m, "actor": "reference", "actor_options": {"memory": m},
+        ckpt = str(shipped_checkpoint(suite, m, checkpoints))
+        rows[m] = {"policy": m, "actor": "reference",
+                   "actor_options": {"memory": m} | ({"checkpoint": ckpt} if checkpoints is not None else {}),
                    "memory_options": {"checkpoint": ckpt} if m in ("compression", "recurrent") else {}}
     return rows
 
 
 def run_rows(labels: list[str], tasks: tuple[str, ...] = TASKS, episodes: int = 10, output: Path = Path("results/runs"),
              suite: str = "mikasa", workers: int | str = "auto", log=print,
-             readerless_tasks: tuple[str, ...] = ()) -> list[Path]:
+             readerless_tasks: tuple[str, ...] = (), checkpoints: Path | None = None) -> list[Path]:
     """Runs the comparison rows ``labels`` with the real runner (resumable: ``resume=True``; rows do
     not depend on ``workers``). The rows that read no checkpoint (oracle, ceiling) also run
-    ``readerless_tasks``, tasks no reader is trained on yet, after ``tasks``."""
-    configs = row_configs(suite)
+    ``readerless_tasks``, tasks no reader is trained on yet, after ``tasks``. With ``checkpoints`` (a
+    folder of readers named as the shipped ones), the reader rows read those, under run names that
+    end with the folder's name."""
+    configs = row_configs(suite, checkpoints)
     dirs = []
     for label_ in labels:
         c = configs[label_]
         planned = tuple(tasks) + (tuple(t for t in readerless_tasks if t not in tasks) if label_ in NO_READER else ())
+        name = f"comparison-{suite}-{label_}" + (f"-n{episodes}" if episodes != 10 else "")
+        if checkpoints is not None and label_ not in NO_READER:
+            name += f"-{Path(checkpoints).name}"
         s = run(RunConfig(suite=suite, tasks=planned, episodes=episodes, output=Path(output),
-                          resume=True, workers=workers, run_name=f"comparison-{suite}-{label_}" + (f"-n{episodes}" if episodes != 10 else ""),
-                          **c))
+                          resume=True, workers=workers, run_name=name, **c))
         log(f"{label_}: {s.successes}/{s.counted} successes ({s.errors} errors, {s.infra_errors} infra) in {s.run_dir}")
         dirs.append(s.run_dir)
     return dirs
 
 
 def probe_rows(data: Path, suite: str = "mikasa", interfaces: tuple[str, ...] = INTERFACES,
-               interventions_: tuple[str, ...] = ("none", "mask:cue", "mask:delay")) -> pd.DataFrame:
-    """Probe rows for every interface's shipped checkpoint on the held-out episodes under ``data``.
-    Pixel masks are skipped for memories that read ground truth (``symbolic-gt``: they cannot reach it)."""
+               interventions_: tuple[str, ...] = ("none", "mask:cue", "mask:delay"),
+               checkpoints: Path | None = None) -> pd.DataFrame:
+    """Probe rows for every interface's shipped checkpoint (or the one in ``checkpoints``) on the
+    held-out episodes under ``data``. Pixel masks are skipped for memories that read ground truth
+    (``symbolic-gt``: they cannot reach it)."""
     out = []
     for m in interfaces:
         for spec in interventions_:
             if spec != "none" and m == "symbolic-gt":
                 continue
-            out += probe(suite, m, data, intervene=None if spec == "none" else spec)["rows"]
+            out += probe(suite, m, data, shipped_checkpoint(suite, m, checkpoints),
+                         intervene=None if spec == "none" else spec)["rows"]
     return pd.DataFrame(out)
 
 
 def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: int, probe_data: Path, directory: Path,
               output: Path = Path("results/runs"), mechanisms: bool = False, keep: bool = False,
-              readerless_tasks: tuple[str, ...] = (), probes: bool = True, log=print) -> None:
+              readerless_tasks: tuple[str, ...] = (), probes: bool = True, checkpoints: Path | None = None,
+              log=print) -> None:
     """Runs (or resumes) the rows, probes the shipped readers on ``probe_data`` and writes the stored
     comparison under ``directory`` (with the mechanism tables when ``mechanisms``).
 
@@ -93,23 +103,27 @@ def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: i
     ``readerless_tasks``: tasks no reader is trained on yet, run by the oracle and ceiling rows alone
     (the report shows them apart: :func:`memarena.report.comparison.reader_split`).
     ``probes=False`` keeps the stored probe table instead of replaying the probe set: for rows that
-    read no checkpoint (oracle, ceiling), whose runs cannot move a probe.
+    read no checkpoint (oracle, ceiling), whose runs cannot move a probe. ``checkpoints``: a folder of
+    readers named as the shipped ones, run, probed and measured instead of them (a retrained set,
+    compared in full before it replaces the shipped files: :func:`run_rows`).
     """
     from memarena.run.results import load_runs
 
     stored_probe = Path(directory) / "probe.csv"
     if not probes and not stored_probe.exists():  # before any episode runs
         raise FileNotFoundError(f"probes=False keeps the stored probe table, and {stored_probe} does not exist")
-    dirs = run_rows(labels, tasks, episodes, output, suite, log=log, readerless_tasks=readerless_tasks)
+    dirs = run_rows(labels, tasks, episodes, output, suite, log=log, readerless_tasks=readerless_tasks,
+                    checkpoints=checkpoints)
     rows = load_runs(dirs).rows
     if keep and (Path(directory) / "runs.csv").exists():
         rows = rows.assign(answer_changes=rows["info"].map(answer_changes)).drop(columns="info")
         stored = pd.read_csv(Path(directory) / "runs.csv")
         rows = pd.concat([stored[~stored["run_id"].isin(set(rows["run_id"]))], rows], ignore_index=True)
-    store(rows, probe_rows(Path(probe_data), suite) if probes else None, directory)
+    store(rows, probe_rows(Path(probe_data), suite, checkpoints=checkpoints) if probes else None,
+          directory)
     if mechanisms:
         from memarena.reference.mechanism import measure
 
-        for name, table in measure(Path(probe_data), suite, INTERFACES).items():
+        for name, table in measure(Path(probe_data), suite, INTERFACES, checkpoints).items():
             table.to_csv(Path(directory) / name, index=False)
     log(f"wrote {directory}")

@@ -206,11 +206,16 @@ def ball_reads(data: Path | list[Path], steps_apart: tuple[int, ...] = (4, 8, 12
     return pd.DataFrame(rows, columns=["task", "steps_apart", "from", "rmse", "accuracy", "episodes", "ball_px", "px_per_step"])
 
 
-def measure(data: Path | list[Path], suite: str, interfaces: tuple[str, ...]) -> dict[str, pd.DataFrame]:
+def measure(data: Path | list[Path], suite: str, interfaces: tuple[str, ...],
+            checkpoints: Path | None = None) -> dict[str, pd.DataFrame]:
     """The stored mechanism tables (file name -> table, :data:`memarena.report.comparison.MECHANISMS`):
     retrieval's coverage of the cue, and every interface's probe decay (``symbolic-gt`` reads the
-    answer from privileged state and is left out)."""
+    answer from privileged state and is left out), of the shipped readers or those in ``checkpoints``."""
+    from memarena.checkpoints import shipped_checkpoint
+
     pixels = [m for m in interfaces if m != "symbolic-gt"]
+    at = {m: shipped_checkpoint(suite, m, checkpoints) for m in pixels}
     return {"retrieval_coverage.csv": retrieval_coverage(data, suite),
-            "probe_decay.csv": pd.concat([probe_decay(suite, m, data) for m in pixels], ignore_index=True),
-            "answer_reads.csv": pd.concat([answer_reads(suite, m, data) for m in pixels], ignore_index=True)}
+            "probe_decay.csv": pd.concat([probe_decay(suite, m, data, checkpoint=at[m]) for m in pixels], ignore_index=True),
+            "answer_reads.csv": pd.concat([answer_reads(suite, m, data, checkpoint=at[m]) for m in pixels],
+                                          ignore_index=True)}
