@@ -7,6 +7,11 @@ from __future__ import annotations
 import numpy as np
 
 
+def _summary(run_dir):
+    """What the runner's ``run`` returns, for a run that ran nothing (the bookkeeping tests' stand-in)."""
+    return type("Summary", (), {"successes": 0, "counted": 0, "errors": 0, "infra_errors": 0, "run_dir": run_dir})()
+
+
 def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, monkeypatch):
     """``reproduce(..., keep=True)`` re-runs only the rows it names: the stored rows of every other
     interface stay as they were, the re-run ones are replaced (their first answers from ``info``)."""
@@ -72,8 +77,7 @@ def test_tasks_without_a_reader_are_run_by_the_rows_that_read_no_checkpoint_alon
 
     def fake_run(config):
         planned[config.run_name] = config.tasks
-        return type("Summary", (), {"successes": 0, "counted": 0, "errors": 0, "infra_errors": 0,
-                                    "run_dir": tmp_path / config.run_name})()
+        return _summary(tmp_path / config.run_name)
 
     monkeypatch.setattr(comparison, "run", fake_run)
     comparison.run_rows(["ceiling", "native", "oracle"], ("A", "B"), 20, tmp_path, "mikasa-long",
@@ -95,8 +99,7 @@ def test_a_folder_of_retrained_readers_is_run_under_its_own_run_names(tmp_path, 
 
     def fake_run(config):
         configs[config.run_name] = config
-        return type("Summary", (), {"successes": 0, "counted": 0, "errors": 0, "infra_errors": 0,
-                                    "run_dir": tmp_path / config.run_name})()
+        return _summary(tmp_path / config.run_name)
 
     monkeypatch.setattr(comparison, "run", fake_run)
     comparison.run_rows(["ceiling", "native", "compression"], ("A",), 20, tmp_path, "mikasa-long",
@@ -120,8 +123,10 @@ def test_a_folder_holding_the_shipped_readers_probes_as_they_do(tmp_path):
     import shutil
 
     import pandas as pd
+    import pytest
 
     from memarena.checkpoints import DIR, shipped_checkpoint
+    from memarena.errors import UsageError
     from memarena.reference import comparison
 
     staged = tmp_path / "copies"
@@ -133,9 +138,5 @@ def test_a_folder_holding_the_shipped_readers_probes_as_they_do(tmp_path):
     pd.testing.assert_frame_equal(got, want)
     assert len(got) == 2 and set(got["checkpoint_sha256"]) == {want["checkpoint_sha256"].iloc[0]}
     (staged / "mikasa-long-retrieval.pt").unlink()
-    try:
+    with pytest.raises(UsageError, match="copies/mikasa-long-retrieval.pt"):  # named, not the shipped one read
         comparison.probe_rows(data, "mikasa-long", ("retrieval",), ("none",), checkpoints=staged)
-    except Exception as exc:  # a missing file is named, not replaced by the shipped one
-        assert "copies/mikasa-long-retrieval.pt" in str(exc)
-    else:
-        raise AssertionError("a folder without the reader fell back to the shipped one")
