@@ -7,11 +7,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def _summary(run_dir):
-    """What the runner's ``run`` returns, for a run that ran nothing (the bookkeeping tests' stand-in)."""
-    return type("Summary", (), {"successes": 0, "counted": 0, "errors": 0, "infra_errors": 0, "run_dir": run_dir})()
-
-
 def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, monkeypatch):
     """``reproduce(..., keep=True)`` re-runs only the rows it names: the stored rows of every other
     interface stay as they were, the re-run ones are replaced (their first answers from ``info``)."""
@@ -72,12 +67,13 @@ def test_tasks_without_a_reader_are_run_by_the_rows_that_read_no_checkpoint_alon
     """``readerless_tasks`` go to the oracle and ceiling rows, after the comparison's tasks; a reader's
     row plans the comparison's tasks only, and a task given in both is planned once."""
     from memarena.reference import comparison
+    from memarena.run.runner import RunSummary
 
     planned = {}
 
     def fake_run(config):
         planned[config.run_name] = config.tasks
-        return _summary(tmp_path / config.run_name)
+        return RunSummary(tmp_path / config.run_name, planned=0)  # a run that ran nothing
 
     monkeypatch.setattr(comparison, "run", fake_run)
     comparison.run_rows(["ceiling", "native", "oracle"], ("A", "B"), 20, tmp_path, "mikasa-long",
@@ -93,13 +89,14 @@ def test_a_folder_of_retrained_readers_is_run_under_its_own_run_names(tmp_path, 
     rows never resume into the shipped readers' runs; the rows that read no checkpoint are unchanged."""
     from memarena.checkpoints import shipped_checkpoint
     from memarena.reference import comparison
+    from memarena.run.runner import RunSummary
 
     staged = tmp_path / "retrained"
     configs = {}
 
     def fake_run(config):
         configs[config.run_name] = config
-        return _summary(tmp_path / config.run_name)
+        return RunSummary(tmp_path / config.run_name, planned=0)  # a run that ran nothing
 
     monkeypatch.setattr(comparison, "run", fake_run)
     comparison.run_rows(["ceiling", "native", "compression"], ("A",), 20, tmp_path, "mikasa-long",
