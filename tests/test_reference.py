@@ -421,6 +421,77 @@ def test_symbolic_gt_reads_an_order_it_never_saw_from_a_store_that_holds_it(tmp_
     assert row["n_episodes"] == 12 and row["accuracy"] >= 0.4, row
 
 
+def _recorded_long_episodes(n: int) -> list[Path]:
+    """``n`` episodes the real simulator recorded (the shipped long-horizon probe set)."""
+    from memarena.checkpoints import checkpoint_dir
+
+    files = sorted((checkpoint_dir() / "probe" / "mikasa-long").glob("*.npz"))[:n]
+    if len(files) < n:
+        pytest.skip("no shipped long-horizon probe episodes")
+    return files
+
+
+def _train_small(files, out, **kw):
+    from memarena.reference.train import TrainConfig, train
+
+    return train("compression", files, out, suite="mikasa-long", log=kw.pop("log", lambda m: None), save_every=2,
+                 config=TrainConfig(steps=6, episodes_per_step=2, decisions_per_episode=2, **kw))
+
+
+def _killed_after(n_steps: int, files, out, monkeypatch, **kw) -> None:
+    """Runs :func:`_train_small` and kills it during optimiser step ``n_steps`` (0-based)."""
+    clip, calls = torch.nn.utils.clip_grad_norm_, []
+
+    def clip_then_kill(*a, **k):
+        calls.append(1)
+        if len(calls) > n_steps:
+            raise KeyboardInterrupt
+        return clip(*a, **k)
+
+    with monkeypatch.context() as m:
+        m.setattr(torch.nn.utils, "clip_grad_norm_", clip_then_kill)
+        with pytest.raises(KeyboardInterrupt):
+            _train_small(files, out, **kw)
+
+
+def _same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_killed_training_resumes_where_it_stopped_and_writes_the_checkpoint_an_uninterrupted_one_writes(
+        tmp_path, monkeypatch):
+    """Killed during its 5th optimiser step (the state after 4 saved), the training resumes at step 4
+    and its weights (reader and compressor, batch-norm statistics included) equal, bit for bit, those
+    of a training that never stopped; the saved state is removed once the checkpoint is written."""
+    from memarena.reference.train import load, resume_path
+
+    files = _recorded_long_episodes(3)
+    straight = _train_small(files, tmp_path / "straight.pt")
+    out = tmp_path / "resumed.pt"
+    _killed_after(4, files, out, monkeypatch)
+    assert not out.exists() and resume_path(out).exists()
+    logs: list[str] = []
+    resumed = _train_small(files, out, log=logs.append)
+    assert any("resuming at step 4/6" in m for m in logs), logs
+    assert resumed["config_hash"] == straight["config_hash"] and not resume_path(out).exists()
+    a, b = load(tmp_path / "straight.pt"), load(out)
+    assert _same_weights(a.reader.state_dict(), b.reader.state_dict())
+    assert _same_weights(a.module_state, b.module_state)
+
+
+def test_state_saved_for_other_options_is_ignored_and_the_training_starts_over(tmp_path, monkeypatch):
+    from memarena.reference.train import load
+
+    files = _recorded_long_episodes(3)
+    out = tmp_path / "reader.pt"
+    _killed_after(4, files, out, monkeypatch, lr=1e-3)  # leaves the state of another learning rate
+    logs: list[str] = []
+    _train_small(files, out, log=logs.append)
+    assert any("ignoring" in m for m in logs) and not any("resuming" in m for m in logs), logs
+    _train_small(files, tmp_path / "fresh.pt")
+    assert _same_weights(load(out).reader.state_dict(), load(tmp_path / "fresh.pt").reader.state_dict())
+
+
 def _shipped(name: str) -> Path:
     from memarena.checkpoints import checkpoint_dir
 

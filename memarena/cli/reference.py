@@ -54,15 +54,20 @@ def train(
     episodes_per_step: int = typer.Option(8, "--episodes-per-step"),
     decisions_per_episode: int = typer.Option(8, "--decisions-per-episode"),
     memory_option: list[str] = typer.Option([], "--memory-option", help="KEY=VALUE for the memory interface."),
+    resume: bool = typer.Option(True, "--resume/--no-resume",
+                                help="Go on from the state a killed training of the same data and options saved."),
 ) -> None:
-    """Train the reference reader (and the interface's learned parts) on recorded episodes, on a CPU."""
+    """Train the reference reader (and the interface's learned parts) on recorded episodes, on a CPU.
+
+    The training state is saved every 25 steps beside the output, so a killed training goes on
+    where it stopped when run again and writes the checkpoint an uninterrupted one writes."""
     from memarena.reference.train import TrainConfig
     from memarena.reference.train import train as run_train
 
     meta = run_train(memory, data if len(data) > 1 else data[0], output, suite=suite, tasks=_tasks(tasks),
                      config=TrainConfig(steps=steps, seed=seed, lr=lr, episodes_per_step=episodes_per_step,
                                                   decisions_per_episode=decisions_per_episode), memory_options=parse_pairs(memory_option) or None,
-                     log=lambda m: out.print(m, markup=False, highlight=False))
+                     log=lambda m: out.print(m, markup=False, highlight=False), resume=resume)
     out.print(f"config hash {meta['config_hash']}, data hash {meta['data_hash']}")
 
 

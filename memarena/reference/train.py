@@ -417,9 +417,51 @@ def _loss(outputs, eps_dec: list[tuple[Episode, int]]):
     return sum(losses) / len(eps_dec)
 
 
+def resume_path(output: Path) -> Path:
+    """Where :func:`train` keeps the state of a training in progress for ``output``."""
+    output = Path(output)
+    return output.with_name(f".{output.name}.resume")
+
+
+def _save_resume(path: Path, state: dict[str, Any]) -> None:
+    import torch
+
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)  # atomic: a training killed while saving keeps the state before
+
+
+def _rng_states(rng: np.random.Generator) -> dict[str, Any]:
+    """Every random stream the training loop draws from, as plain values (loadable with weights only)."""
+    import torch
+
+    legacy = np.random.get_state(legacy=False)
+    return {"rng": json.dumps(rng.bit_generator.state), "torch": torch.get_rng_state(), "python": json.dumps(random.getstate()),
+            "numpy": json.dumps({**legacy, "state": {**legacy["state"], "key": legacy["state"]["key"].tolist()}})}
+
+
+def _set_rng_states(rng: np.random.Generator, states: dict[str, Any]) -> None:
+    import torch
+
+    rng.bit_generator.state = json.loads(states["rng"])
+    torch.set_rng_state(states["torch"])
+    py = json.loads(states["python"])
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    legacy = json.loads(states["numpy"])
+    legacy["state"]["key"] = np.asarray(legacy["state"]["key"], np.uint32)
+    np.random.set_state(legacy)
+
+
 def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = "mikasa", tasks: list[str] | None = None,
-          config: TrainConfig | None = None, memory_options: dict[str, Any] | None = None, log=print) -> dict[str, Any]:
-    """Trains a reader for ``memory_name`` and writes the checkpoint to ``output``; returns its metadata."""
+          config: TrainConfig | None = None, memory_options: dict[str, Any] | None = None, log=print,
+          resume: bool = True, save_every: int = 25) -> dict[str, Any]:
+    """Trains a reader for ``memory_name`` and writes the checkpoint to ``output``; returns its metadata.
+
+    Every ``save_every`` optimiser steps the whole training state (weights, optimiser, schedule and
+    every random stream) is saved beside ``output`` (:func:`resume_path`). A training that was
+    killed resumes from there when run again with the same data and options (``resume``), and
+    writes the checkpoint an uninterrupted training writes; the file is removed once the
+    checkpoint is written. State saved for other data or options is ignored."""
     import torch
 
     from memarena.reference.reader import ReaderConfig, seeded_reader
@@ -464,9 +506,31 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
     rng = np.random.default_rng(cfg.seed)
+    meta = {
+        "memory": memory_name, "memory_options": json.dumps(memory_options or {}, sort_keys=True), "suite": suite,
+        "tasks": task_names, "latents": json.dumps({t: latent_for(t).as_dict() for t in task_names}, sort_keys=True),
+        "reader_config": json.dumps(rcfg.as_dict(), sort_keys=True), "memory_config_hash": memory_config_hash(mcfg),
+        "data_hash": data_hash(files), "episodes": len(files), "train": json.dumps(asdict(cfg), sort_keys=True),
+    }
+    meta["config_hash"] = stable_hash({k: meta[k] for k in ("memory", "memory_options", "suite", "tasks", "latents",
+                                                             "reader_config", "memory_config_hash", "data_hash", "train")})
+    state_path, start, spent = resume_path(output), 0, 0.0
+    if resume and state_path.exists():
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        if state.get("config_hash") != meta["config_hash"]:
+            log(f"{memory_name}: ignoring {state_path}: it was saved for other data or options")
+        else:
+            reader.load_state_dict(state["reader"])
+            if module is not None:
+                module.load_state_dict(state["state_dict"])
+            opt.load_state_dict(state["optimizer"])
+            sched.load_state_dict(state["schedule"])
+            _set_rng_states(rng, state["random"])
+            start, spent = int(state["step"]), float(state["seconds"])
+            log(f"{memory_name}: resuming at step {start}/{cfg.steps} from {state_path}")
     reader.train()
     t1 = time.perf_counter()
-    for step in range(cfg.steps):
+    for step in range(start, cfg.steps):
         chosen = []
         for i in rng.choice(len(variants), size=min(cfg.episodes_per_step, len(variants)), replace=False):
             v = variants[i]
@@ -508,16 +572,13 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
         sched.step()
         if step % 50 == 0 or step == cfg.steps - 1:
             log(f"{memory_name}: step {step}/{cfg.steps} loss {float(loss.detach()):.3f} ({time.perf_counter() - t1:.0f}s)")
+        if save_every and (step + 1) % save_every == 0 and step + 1 < cfg.steps:
+            _save_resume(state_path, {
+                "config_hash": meta["config_hash"], "step": step + 1, "seconds": spent + time.perf_counter() - t0,
+                "reader": reader.state_dict(), "state_dict": module.state_dict() if module is not None else {},
+                "optimizer": opt.state_dict(), "schedule": sched.state_dict(), "random": _rng_states(rng)})
     reader.eval()
-    meta = {
-        "memory": memory_name, "memory_options": json.dumps(memory_options or {}, sort_keys=True), "suite": suite,
-        "tasks": task_names, "latents": json.dumps({t: latent_for(t).as_dict() for t in task_names}, sort_keys=True),
-        "reader_config": json.dumps(rcfg.as_dict(), sort_keys=True), "memory_config_hash": memory_config_hash(mcfg),
-        "data_hash": data_hash(files), "episodes": len(files), "train": json.dumps(asdict(cfg), sort_keys=True),
-        "train_seconds": round(time.perf_counter() - t0, 1),
-    }
-    meta["config_hash"] = stable_hash({k: meta[k] for k in ("memory", "memory_options", "suite", "tasks", "latents",
-                                                             "reader_config", "memory_config_hash", "data_hash", "train")})
+    meta["train_seconds"] = round(spent + time.perf_counter() - t0, 1)  # over every resumed part
     ckpt = dict(meta)
     ckpt["reader"] = {k: v.detach().clone() for k, v in reader.state_dict().items()}
     if module is not None:
@@ -528,6 +589,7 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
     tmp = output.with_name(f".{output.name}.tmp")
     torch.save(ckpt, tmp)
     tmp.rename(output)
+    state_path.unlink(missing_ok=True)
     log(f"{memory_name}: wrote {output} ({output.stat().st_size / 1e6:.2f} MB, config {meta['config_hash']})")
     return meta
 
