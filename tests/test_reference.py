@@ -431,6 +431,23 @@ def _recorded_long_episodes(n: int) -> list[Path]:
     return files
 
 
+def test_a_training_episode_holds_its_frames_once_in_its_bank_and_no_context_alive():
+    """Training holds every episode and its masked replays at once (630 of them for the long suite's
+    210), so an item must keep no reference to the context it was made from: its frames are indices
+    into the episode's bank, and the stack of a 120-frame video window it came from is freed."""
+    from memarena.reference.collect import load_episode
+    from memarena.reference.train import build_episode
+
+    raw = load_episode(_recorded_long_episodes(1)[0])
+    n = len(raw["steps"])
+    for memory in ("native", "retrieval"):
+        ep = build_episode(raw, memory, SUITES.get("mikasa-long").memory)
+        items = [it for it in ep.items if it is not None]
+        assert items and all(it.frames.size == 0 and it.frames.base is None for it in items)
+        assert len(ep.bank) <= n and max(int(it.frame_idx.max(initial=0)) for it in items) < len(ep.bank)
+        assert any(len(it.frame_idx) > 1 for it in items)  # the items do read many frames of the bank
+
+
 def _train_small(files, out, **kw):
     from memarena.reference.train import TrainConfig, train
 

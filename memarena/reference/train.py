@@ -267,7 +267,7 @@ def build_episode(ep: dict[str, Any], memory_name: str, config: MemoryConfig, me
                 bank.append(f)
             idx.append(index[k])
         it.frame_idx = np.asarray(idx, np.int64)
-        it.frames = it.frames[:0]
+        it.frames = it.frames[:0].copy()  # an empty view would keep every frame of the context alive
         items.append(it)
     bank_arr = np.stack(bank) if bank else np.zeros((0, 64, 64, 3), np.uint8)
     return Episode(spec.task, spec, label, items, bank=bank_arr, length=n, query=query_steps(ep, spec), decisions=decisions)
