@@ -423,12 +423,16 @@ def resume_path(output: Path) -> Path:
     return output.with_name(f".{output.name}.resume")
 
 
-def _save_resume(path: Path, state: dict[str, Any]) -> None:
+def _save_atomic(obj: dict[str, Any], path: Path) -> None:
+    """``torch.save`` through a temporary file beside ``path``: a training killed while saving leaves
+    the file before (or none), never a half-written one."""
     import torch
 
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)  # atomic: a training killed while saving keeps the state before
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
 
 
 def _rng_states(rng: np.random.Generator) -> dict[str, Any]:
@@ -573,10 +577,10 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
         if step % 50 == 0 or step == cfg.steps - 1:
             log(f"{memory_name}: step {step}/{cfg.steps} loss {float(loss.detach()):.3f} ({time.perf_counter() - t1:.0f}s)")
         if save_every and (step + 1) % save_every == 0 and step + 1 < cfg.steps:
-            _save_resume(state_path, {
+            _save_atomic({
                 "config_hash": meta["config_hash"], "step": step + 1, "seconds": spent + time.perf_counter() - t0,
                 "reader": reader.state_dict(), "state_dict": module.state_dict() if module is not None else {},
-                "optimizer": opt.state_dict(), "schedule": sched.state_dict(), "random": _rng_states(rng)})
+                "optimizer": opt.state_dict(), "schedule": sched.state_dict(), "random": _rng_states(rng)}, state_path)
     reader.eval()
     meta["train_seconds"] = round(spent + time.perf_counter() - t0, 1)  # over every resumed part
     ckpt = dict(meta)
@@ -585,10 +589,7 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
         module.eval()
         ckpt["state_dict"] = {k: v.detach().clone() for k, v in module.state_dict().items()}
     output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(f".{output.name}.tmp")
-    torch.save(ckpt, tmp)
-    tmp.rename(output)
+    _save_atomic(ckpt, output)
     state_path.unlink(missing_ok=True)
     log(f"{memory_name}: wrote {output} ({output.stat().st_size / 1e6:.2f} MB, config {meta['config_hash']})")
     return meta
