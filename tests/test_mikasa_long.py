@@ -206,19 +206,60 @@ def test_the_executor_ceiling_solves_each_long_family(tmp_path):
         assert acted["answer_reads"] > 0 and acted["answer_changes"] == 0
 
 
-@needs_mikasa
-def test_a_long_recording_keeps_the_sampled_and_decision_steps_only(tmp_path):
-    from memarena.reference.collect import collect, load_episode
+@pytest.fixture(scope="module")
+def long_recordings(tmp_path_factory):
+    """Two RememberColor3-Long training episodes recorded from the real simulator (seeds 10000, 10001)."""
+    from memarena.reference.collect import collect
 
-    (path,) = collect("mikasa-long", [RC], 1, tmp_path / "rec", log=lambda *_: None)
-    ep = load_episode(path)
-    steps = ep["steps"].tolist()
-    expected = [t for t in range(ep["meta"]["steps"] + 1) if t % 10 == 0 or t % 8 == 0]
-    assert steps == expected
-    assert all(h.any() for h in ep["history"])  # every kept frame was rendered, none is a placeholder
-    privileged = json.loads(str(ep["privileged"][0]))
-    cue, empty = privileged["state"]["cue_steps_per_env"], privileged["state"]["empty_steps_per_env"]
-    assert ep["meta"]["steps"] > cue + empty  # the oracle did not end it by touching the cue while it was shown
+    return collect("mikasa-long", [RC], 2, tmp_path_factory.mktemp("rec"), log=lambda *_: None)
+
+
+@needs_mikasa
+def test_a_long_recording_keeps_the_sampled_and_decision_steps_only(long_recordings):
+    from memarena.reference.collect import load_episode
+
+    for path in long_recordings:
+        ep = load_episode(path)
+        steps = ep["steps"].tolist()
+        expected = [t for t in range(ep["meta"]["steps"] + 1) if t % 10 == 0 or t % 8 == 0]
+        assert steps == expected
+        assert all(h.any() for h in ep["history"])  # every kept frame was rendered, none is a placeholder
+        privileged = json.loads(str(ep["privileged"][0]))
+        cue, empty = privileged["state"]["cue_steps_per_env"], privileged["state"]["empty_steps_per_env"]
+        assert ep["meta"]["steps"] > cue + empty  # the oracle did not end it by touching the cue while it was shown
+
+
+@needs_mikasa
+def test_collect_compact_records_the_compact_copy_of_the_full_recording(long_recordings, tmp_path):
+    from memarena.reference.collect import collect, compact_arrays, load_episode
+
+    (path,) = collect("mikasa-long", [RC], 1, tmp_path, log=lambda *_: None, compact=True)
+    got, full = load_episode(path), load_episode(long_recordings[0])
+    want = compact_arrays(full)
+    assert path.name == long_recordings[0].name and got["meta"] == full["meta"] | {"compact": 64}
+    assert got.keys() == want.keys() and all(np.array_equal(got[k], want[k]) for k in want if k != "meta")
+    assert got["history"].shape[1:] == (64, 64, 3) and len(got["history"]) == len(full["history"])
+
+
+@needs_mikasa
+@pytest.mark.parametrize("memory", ["native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"])
+def test_a_reader_trained_on_compact_copies_of_recordings_is_the_reader_trained_on_the_recordings(
+        long_recordings, tmp_path, memory):
+    """The shipped training set holds compact copies (history at the reader's 64x64 input, no current
+    camera: ~2% of the size); every interface trains on them to the same weights, bit for bit."""
+    torch = pytest.importorskip("torch")
+    from memarena.reference.collect import compact
+    from memarena.reference.train import TrainConfig, load, train
+
+    small = [compact(f, tmp_path / "compact" / f.name) for f in long_recordings]
+    assert sum(f.stat().st_size for f in small) < 0.1 * sum(f.stat().st_size for f in long_recordings)
+    cfg = TrainConfig(steps=3, episodes_per_step=2, decisions_per_episode=2)
+    for name, files in (("full", list(long_recordings)), ("compact", small)):
+        train(memory, files, tmp_path / f"{name}.pt", suite="mikasa-long", config=cfg, log=lambda *_: None)
+    full, short = load(tmp_path / "full.pt"), load(tmp_path / "compact.pt")
+    assert (full.module_state is None) == (short.module_state is None)  # a compressor or a cell, or neither
+    for a, b in ((full.reader.state_dict(), short.reader.state_dict()), (full.module_state or {}, short.module_state or {})):
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_sequence_and_set_heads_train_on_their_own_losses():

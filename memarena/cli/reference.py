@@ -25,6 +25,8 @@ def collect(
     output: Path = typer.Option(..., "--output", "-o", help="Directory for the .npz episodes (resumable)."),
     seed_start: Optional[int] = typer.Option(None, "--seed-start", help="First seed (default 10000 train; use 20000 for probe sets)."),
     motion: Optional[str] = typer.Option(None, "--motion", help="Mix as NAME=P,... of oracle, noisy, random (default oracle=0.5,noisy=0.3,random=0.2)."),
+    compact: bool = typer.Option(False, "--compact", help="Store each episode's compact copy (history at the reader's 64x64 input, "
+                                                         "no current camera: ~2% of the size; trains and probes identically)."),
 ) -> None:
     """Record episodes (frames, proprio, privileged latents) with oracle and perturbed motion."""
     import torch
@@ -37,14 +39,15 @@ def collect(
     if motion:
         mix = {k: float(v) for k, _, v in (p.partition("=") for p in motion.split(","))}
     files = run_collect(suite, _tasks(tasks), episodes, output, seed_start if seed_start is not None else TRAIN_SEED_START,
-                        mix, log=lambda m: out.print(m, markup=False, highlight=False))
+                        mix, log=lambda m: out.print(m, markup=False, highlight=False), compact=compact)
     out.print(f"{len(files)} episodes in {output}")
 
 
 @app.command()
 def train(
     memory: str = typer.Option(..., "--memory", "-m", help="Memory interface the reader reads through."),
-    data: list[Path] = typer.Option(..., "--data", help="Directory (or files) of recorded episodes; repeatable."),
+    data: Optional[list[Path]] = typer.Option(None, "--data", help="Directory (or files) of recorded episodes; repeatable "
+                                                                 "(default: the suite's shipped training set)."),
     output: Path = typer.Option(..., "--output", "-o", help="Checkpoint file to write."),
     suite: str = typer.Option("mikasa", "--suite", "-s"),
     tasks: Optional[str] = typer.Option(None, "--tasks", help="Comma-separated tasks (default: all recorded)."),
@@ -61,9 +64,16 @@ def train(
 
     The training state is saved every 25 steps beside the output, so a killed training goes on
     where it stopped when run again and writes the checkpoint an uninterrupted one writes."""
+    from memarena.errors import UsageError
     from memarena.reference.train import TrainConfig
     from memarena.reference.train import train as run_train
 
+    if not data:
+        shipped = checkpoint_dir() / "train" / suite
+        if not shipped.is_dir():
+            raise UsageError(f"no shipped training set for suite {suite!r} ({shipped}); record one with "
+                             f"`memarena collect --suite {suite} --output DIR` and pass --data DIR")
+        data = [shipped]
     meta = run_train(memory, data if len(data) > 1 else data[0], output, suite=suite, tasks=_tasks(tasks),
                      config=TrainConfig(steps=steps, seed=seed, lr=lr, episodes_per_step=episodes_per_step,
                                                   decisions_per_episode=decisions_per_episode), memory_options=parse_pairs(memory_option) or None,

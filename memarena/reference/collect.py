@@ -139,8 +139,9 @@ def record_episode(adapter: Any, oracle: Any, key: EpisodeKey, max_steps: int, m
 
 
 def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, seed_start: int = TRAIN_SEED_START,
-            motion_mix: Mapping[str, float] | None = None, log=print) -> list[Path]:
-    """Records ``episodes`` episodes of each task into ``output``; skips files already there (resumable)."""
+            motion_mix: Mapping[str, float] | None = None, log=print, compact: bool = False) -> list[Path]:
+    """Records ``episodes`` episodes of each task into ``output``; skips files already there (resumable).
+    ``compact`` writes each episode's compact copy (:func:`compact_arrays`) instead of the full recording."""
     spec = SUITES.get(suite)
     names = tasks or [t.name for t in spec.card.tasks if has_latent(t.name)]
     output = Path(output)
@@ -165,6 +166,8 @@ def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, se
                 t0 = time.perf_counter()
                 motion = _motion(key, mix)
                 arrays = record_episode(adapter, oracle, key, max_steps, motion, spec.card.success, spec.memory)
+                if compact:
+                    arrays = compact_arrays(arrays | {"meta": json.loads(str(arrays["meta"]))})
                 path = output / f"{key.id}.npz"
                 tmp = path.with_name(f".{path.stem}.tmp.npz")
                 np.savez_compressed(tmp, **arrays)
@@ -202,15 +205,23 @@ def _safe(task: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in task)
 
 
-def compact(src: Path, dst: Path, thumb: int = 64) -> Path:
-    """A small copy of a recorded episode for shipping: history frames at the reader's input size
-    (nearest-neighbour, the same pixels every interface's 64x64 downsampling picks, so reads are
-    identical), the current camera dropped (the reader does not read it), everything else kept."""
-    ep = load_episode(src)
+COMPACT_SIZE = 64  # the reader's input side (pixels)
+
+
+def compact_arrays(ep: Mapping[str, Any], thumb: int = COMPACT_SIZE) -> dict[str, np.ndarray]:
+    """The arrays of an episode's compact copy (``ep`` as :func:`load_episode` gives it): history
+    frames at the reader's input size (nearest-neighbour, the same pixels every interface's 64x64
+    downsampling picks, so reads and training are identical), the current camera dropped (the reader
+    does not read it), everything else kept. About 2% of the size of the full recording."""
     hist = np.stack([downsample(h, thumb) for h in ep["history"]])
     out = {k: v for k, v in ep.items() if k not in ("history", "wrist", "meta")}
+    return {"history": hist, "wrist": np.zeros((len(hist), 1, 1, 3), np.uint8),
+            "meta": np.asarray(json.dumps(dict(ep["meta"]) | {"compact": thumb})), **out}
+
+
+def compact(src: Path, dst: Path, thumb: int = COMPACT_SIZE) -> Path:
+    """Writes the compact copy of the recorded episode ``src`` to ``dst`` (:func:`compact_arrays`)."""
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(dst, history=hist, wrist=np.zeros((len(hist), 1, 1, 3), np.uint8),
-                        meta=np.asarray(json.dumps(ep["meta"] | {"compact": thumb})), **out)
+    np.savez_compressed(dst, **compact_arrays(load_episode(src), thumb))
     return dst
