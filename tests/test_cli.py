@@ -114,6 +114,15 @@ def test_usage_errors_are_one_line_and_exit_2(args, says):
     assert says in " ".join(res.stderr.split()) and res.stderr.strip().startswith("error:")
 
 
+def test_a_reader_checkpoint_that_is_not_there_fails_at_planning_and_writes_nothing(tmp_path):
+    pytest.importorskip("torch")
+    res = cli("run", "--suite", "mikasa", "--policy", "native", "--actor", "reference", "--actor-option",
+              f"checkpoint={tmp_path / 'none.pt'}", "--episodes", "1", "--output", str(tmp_path / "out"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert "no checkpoint" in " ".join(res.stderr.split()) and "memarena train --suite mikasa" in " ".join(res.stderr.split())
+    assert not (tmp_path / "out").exists()  # no run directory, no manifest
+
+
 def test_no_arguments_shows_the_help_and_exits_2():
     res = cli()
     assert res.returncode == 2 and "Traceback" not in res.stderr + res.stdout and "Commands" in res.stdout

@@ -174,6 +174,7 @@ def prepare(config: RunConfig, spec: SuiteSpec | None = None) -> Prepared:
     if workers == "auto":
         workers = resources.auto_workers(spec.resident_bytes, len(todo))
     config = dataclasses.replace(config, workers=workers)
+    notices = _coverage_notices(config, spec, todo)  # reads the actor's checkpoint: a missing one fails here
     if manifest is None:
         try:
             results.write_manifest(run_dir, {
@@ -186,7 +187,7 @@ def prepare(config: RunConfig, spec: SuiteSpec | None = None) -> Prepared:
             raise ResultsWriteError(run_dir, exc) from exc
     video.clean_stale(run_dir)
     return Prepared(spec, config, plan, run_dir, config_hash, todo, len(keys) - len(todo), keys=tuple(keys),
-                    notices=_coverage_notices(config, spec, todo))
+                    notices=notices)
 
 
 def _coverage_notices(config: RunConfig, spec: SuiteSpec, todo: list[EpisodeKey]) -> tuple[str, ...]:

@@ -221,10 +221,7 @@ class ReferenceActor(ActorBase):
     def _load(self, checkpoint: str | None, memory: str | None) -> None:
         from memarena.reference.train import load
 
-        path = _checkpoint_path(self.suite.name, checkpoint, memory)
-        if not path.exists():
-            raise UsageError(f"reference actor: no checkpoint {path}; train one with `memarena train --memory "
-                             f"{memory or 'native'} --data DIR --output {path}` (docs/reference.md)")
+        path = _existing_checkpoint(self.suite.name, checkpoint, memory)
         self.loaded = load(path)
         self.checkpoint_sha256 = self.loaded.sha256
         if self.streaming:
@@ -269,12 +266,11 @@ class ReferenceActor(ActorBase):
     def covered_tasks(cls, suite: Any, actor_options: Mapping[str, Any]) -> tuple[str, tuple[str, ...]] | None:
         """The tasks the run's reader was trained on (its checkpoint's ``tasks``), as ``(name of the
         checkpoint, tasks)``; None where the run reads no checkpoint it names (the true latent, or a
-        reader chosen at the first decision) or the file is missing (the actor says so when built)."""
+        reader chosen at the first decision). A missing file is a usage error here, at planning, before
+        the run directory is written."""
         if str(actor_options.get("latent", "read")) != "read" or not (actor_options.get("checkpoint") or actor_options.get("memory")):
             return None
-        path = _checkpoint_path(suite.name, actor_options.get("checkpoint"), actor_options.get("memory"))
-        if not path.exists():
-            return None
+        path = _existing_checkpoint(suite.name, actor_options.get("checkpoint"), actor_options.get("memory"))
         from memarena.checkpoints import read_checkpoint
 
         return path.name, tuple(read_checkpoint(path)[0].get("tasks", ()))
@@ -359,3 +355,12 @@ class ReferenceActor(ActorBase):
 def _checkpoint_path(suite: str, checkpoint: str | None, memory: str | None) -> Path:
     """The reader checkpoint a run reads: the one given, else the suite's shipped one for ``memory``."""
     return resolve_checkpoint(checkpoint) if checkpoint else shipped_checkpoint(suite, memory or "native")
+
+
+def _existing_checkpoint(suite: str, checkpoint: str | None, memory: str | None) -> Path:
+    """:func:`_checkpoint_path`, which must exist (a usage error naming the command that makes it)."""
+    path = _checkpoint_path(suite, checkpoint, memory)
+    if not path.exists():
+        raise UsageError(f"reference actor: no checkpoint {path}; train one with `memarena train --suite {suite} --memory "
+                         f"{memory or 'native'} --data DIR --output {path}` (docs/reference.md)")
+    return path
