@@ -262,6 +262,30 @@ def test_a_reader_trained_on_compact_copies_of_recordings_is_the_reader_trained_
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_the_shipped_training_set_holds_the_compact_recordings_of_every_card_task_under_the_documented_hash():
+    """30 episodes of each of the seven tasks (seeds 10000+, never a probe's or the protocol's), each a
+    compact copy of a sparse recording: the sampled and decision steps, at the reader's input size."""
+    from pathlib import Path
+
+    from memarena.checkpoints import checkpoint_dir
+    from memarena.reference.collect import TRAIN_SEED_START, episode_files, load_episode, recorded
+    from memarena.reference.train import data_hash
+
+    spec = SUITES.get("mikasa-long")
+    files = episode_files(checkpoint_dir() / "train" / "mikasa-long")
+    assert sorted(f.name for f in files) == sorted(f"{t.name}__{i:05d}__{TRAIN_SEED_START + i}.npz"
+                                                   for t in spec.card.tasks for i in range(30))
+    for f in files:
+        ep = load_episode(f)
+        meta = ep["meta"]
+        assert f.name.startswith(meta["task"] + "__") and meta["seed"] == TRAIN_SEED_START + meta["episode_index"]
+        assert meta["compact"] == 64 and ep["history"].shape[1:] == (64, 64, 3)
+        assert ep["steps"].tolist() == [t for t in range(meta["steps"] + 1) if recorded(t, spec.memory)]
+        assert len(ep["latent"]) == len(ep["privileged"]) == len(ep["history"])
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "reference.md").read_text()
+    assert f"`{data_hash(files)}`" in doc  # the documented data hash is this set's
+
+
 def test_sequence_and_set_heads_train_on_their_own_losses():
     """A sequence head is scored position by position (cross-entropy over 9 colours each), a set head
     colour by colour (in the set or not): uniform outputs cost exactly L·ln 9 and 9·ln 2."""
