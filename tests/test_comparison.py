@@ -9,7 +9,8 @@ import numpy as np
 
 def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, monkeypatch):
     """``reproduce(..., keep=True)`` re-runs only the rows it names: the stored rows of every other
-    interface stay as they were, the re-run ones are replaced (their first answers from ``info``)."""
+    interface stay as they were, the re-run ones are replaced (their first answers from ``info``), also
+    when the re-run reads another folder of readers and so has another run name."""
     import pandas as pd
 
     from memarena.reference import comparison
@@ -18,11 +19,13 @@ def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, mon
     cols = list(comparison.RUN_COLUMNS)
     stored = pd.DataFrame([{c: None for c in cols} | {"run_id": f"comparison-{label}", "policy": label, "actor": "reference",
                                                        "task": "T", "episode_index": i, "success": True, "steps": 10,
-                                                       "answer_changes": 0.0}
+                                                       "answer_changes": 0.0,
+                                                       "checkpoint_sha256": "" if label == "ceiling" else "ab" * 32}
                            for label in ("ceiling", "recurrent") for i in range(2)])
     stored.to_csv(tmp_path / "runs.csv", index=False)
     fresh = stored[stored["policy"] == "recurrent"].drop(columns="answer_changes").assign(
-        success=False, steps=99, info=['{"actor": {"answer_changes": 3}}', "{}"])
+        run_id="comparison-recurrent-readers", checkpoint_sha256="cd" * 32, success=False, steps=99,
+        info=['{"actor": {"answer_changes": 3}}', "{}"])
     monkeypatch.setattr(comparison, "run_rows", lambda labels, *a, **k: [tmp_path / "run"])
     monkeypatch.setattr(results, "load_runs", lambda dirs: type("Loaded", (), {"rows": fresh})())
     monkeypatch.setattr(comparison, "probe_rows", lambda data, suite, **k: pd.DataFrame({"memory": ["recurrent"]}))
@@ -33,6 +36,7 @@ def test_reproducing_some_rows_keeps_the_stored_runs_of_the_others(tmp_path, mon
     assert kept["success"].all() and (kept["steps"] == 10).all()
     redone = out[out["policy"] == "recurrent"].sort_values("episode_index")
     assert (~redone["success"]).all() and (redone["steps"] == 99).all()
+    assert (redone["run_id"] == "comparison-recurrent-readers").all()
     assert redone["answer_changes"].iloc[0] == 3 and np.isnan(redone["answer_changes"].iloc[1])
 
 

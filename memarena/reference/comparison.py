@@ -12,7 +12,7 @@ import pandas as pd
 
 from memarena.checkpoints import SHIPPED_MEMORIES, shipped_checkpoint
 from memarena.reference.probe import probe
-from memarena.report.comparison import COMPARISON_DIR, NO_READER, RUN_COLUMNS, answer_changes
+from memarena.report.comparison import COMPARISON_DIR, NO_READER, RUN_COLUMNS, answer_changes, label, load_stored
 from memarena.run.runner import RunConfig, run
 
 # the ceiling's and the floor's rows share policy and actor: run_id makes the stored order one order
@@ -97,8 +97,9 @@ def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: i
     """Runs (or resumes) the rows, probes the shipped readers on ``probe_data`` and writes the stored
     comparison under ``directory`` (with the mechanism tables when ``mechanisms``).
 
-    ``keep=True`` runs only ``labels`` and keeps the other rows' stored runs (``runs.csv``): for a
-    change that moves one interface alone, such as a retrained reader. Probes and mechanism tables
+    ``keep=True`` runs only ``labels`` and keeps the other rows' stored runs (``runs.csv``; a row is
+    told by its label, not its run name, so one re-run with ``checkpoints`` replaces the stored one):
+    for a change that moves some interfaces alone, such as retrained readers. Probes and mechanism tables
     are recomputed for every interface either way; those of unchanged readers come out as stored.
     ``readerless_tasks``: tasks no reader is trained on yet, run by the oracle and ceiling rows alone
     (the report shows them apart: :func:`memarena.report.comparison.reader_split`).
@@ -117,8 +118,10 @@ def reproduce(suite: str, labels: list[str], tasks: tuple[str, ...], episodes: i
     rows = load_runs(dirs).rows
     if keep and (Path(directory) / "runs.csv").exists():
         rows = rows.assign(answer_changes=rows["info"].map(answer_changes)).drop(columns="info")
-        stored = pd.read_csv(Path(directory) / "runs.csv")
-        rows = pd.concat([stored[~stored["run_id"].isin(set(rows["run_id"]))], rows], ignore_index=True)
+        stored, _ = load_stored(Path(directory))
+        # by row label, not run name: a row re-run under another name (``checkpoints``) is still replaced
+        redone = {label(r) for _, r in rows.iterrows()}
+        rows = pd.concat([stored[[label(r) not in redone for _, r in stored.iterrows()]], rows], ignore_index=True)
     store(rows, probe_rows(Path(probe_data), suite, checkpoints=checkpoints) if probes else None,
           directory)
     if mechanisms:
