@@ -455,6 +455,37 @@ def _train_small(files, out, **kw):
                  config=TrainConfig(steps=6, episodes_per_step=2, decisions_per_episode=2, **kw))
 
 
+def test_a_probe_reads_through_the_interface_as_its_reader_was_trained_and_options_given_replace_it(tmp_path):
+    """A compressor trained with 32 tokens is probed with 32 (not the interface's default 64, whose
+    weights have another shape); options given on the command line replace the trained ones, and ones
+    the weights do not fit are a usage error that names the trained options."""
+    import subprocess
+    import sys
+
+    from memarena.errors import UsageError
+    from memarena.reference.probe import probe
+    from memarena.reference.train import TrainConfig, train
+
+    files = _recorded_long_episodes(2)
+    ckpt = tmp_path / "compression-32.pt"
+    train("compression", files, ckpt, suite="mikasa-long", memory_options={"n_tokens": 32}, log=lambda m: None,
+          config=TrainConfig(steps=2, episodes_per_step=2, decisions_per_episode=2))
+    rows = probe("mikasa-long", "compression", files, ckpt)["rows"]
+    assert rows and all(r["n_reads"] > 0 for r in rows)
+    with pytest.raises(UsageError, match="trained with memory options {'n_tokens': 32}"):
+        probe("mikasa-long", "compression", files, ckpt, memory_options={"n_tokens": 64})
+    data = tmp_path / "held_out"
+    data.mkdir()
+    for f in files:
+        (data / f.name).symlink_to(f)
+    args = [sys.executable, "-m", "memarena", "probe", "--suite", "mikasa-long", "--memory", "compression",
+            "--data", str(data), "--checkpoint", str(ckpt)]
+    ok = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0 and "compression [none] accuracy" in ok.stdout, ok.stderr
+    bad = subprocess.run([*args, "--memory-option", "n_tokens=64"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "trained with memory options" in bad.stderr, bad.stderr
+
+
 def _killed_after(n_steps: int, files, out, monkeypatch, **kw) -> None:
     """Runs :func:`_train_small` and kills it during optimiser step ``n_steps`` (0-based)."""
     clip, calls = torch.nn.utils.clip_grad_norm_, []

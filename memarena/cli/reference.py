@@ -89,12 +89,16 @@ def probe(
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Default: the shipped checkpoint."),
     intervene: Optional[str] = typer.Option(None, "--intervene", help="e.g. mask:cue, mask:delay, mask:0-0.2s, current-only."),
     tasks: Optional[str] = typer.Option(None, "--tasks"),
+    memory_option: list[str] = typer.Option([], "--memory-option",
+                                            help="KEY=VALUE for the memory interface, over the options the reader "
+                                                 "was trained with (the default)."),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
     """Latent accuracy of a reader through a memory interface on held-out recorded episodes."""
     from memarena.reference.probe import probe as run_probe
 
-    result = run_probe(suite, memory, data or checkpoint_dir() / "probe" / suite, checkpoint, intervene, _tasks(tasks))
+    result = run_probe(suite, memory, data or checkpoint_dir() / "probe" / suite, checkpoint, intervene, _tasks(tasks),
+                       parse_pairs(memory_option) or None)
     if as_json:
         out.print_json(json.dumps(result))
         return

@@ -22,6 +22,7 @@ return (``[cue / f_c, (cue+empty) / f_c)``: an empty table).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,7 +72,9 @@ def reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | s
           memory_options: dict | None = None, steps: Callable[[dict, Any], np.ndarray] = query_steps,
           ) -> tuple[list[Read], Any, int]:
     """Every read of ``checkpoint``'s reader through ``memory`` at the frames ``steps(ep, spec)`` picks
-    (default: the query steps) of the episodes under ``data``: ``(reads, loaded checkpoint, episodes found)``."""
+    (default: the query steps) of the episodes under ``data``: ``(reads, loaded checkpoint, episodes found)``.
+    The interface is made with the memory options the reader was trained with (the checkpoint's
+    ``memory_options``); ``memory_options`` replace those it names."""
     import torch
 
     from memarena.checkpoints import shipped_checkpoint
@@ -88,10 +91,17 @@ def reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | s
     loaded = load(path)
     if loaded.meta["memory"] != memory:
         raise UsageError(f"{path} holds a reader for memory {loaded.meta['memory']!r}, not {memory!r}")
+    # the interface as the reader was trained through it; options given replace those named
+    trained = json.loads(loaded.meta.get("memory_options") or "{}")
+    memory_options = {**trained, **(memory_options or {})} or None
     module = None
     if loaded.module_state is not None:
         module = make_memory(memory, memory_options).module
-        module.load_state_dict(loaded.module_state)
+        try:
+            module.load_state_dict(loaded.module_state)
+        except RuntimeError as e:  # a learned part of another shape: the options given do not fit the weights
+            raise UsageError(f"{path}'s {memory} weights were trained with memory options {trained or '{}'}; "
+                             f"{memory_options} gives parts of another shape ({str(e).splitlines()[-1].strip()})") from e
         module.eval()
     files = episode_files(data, tasks or loaded.meta["tasks"])
     files = [f for f in files if load_episode(f)["meta"]["task"] in loaded.meta["tasks"]]
