@@ -133,7 +133,8 @@ def test_a_folder_holding_the_shipped_readers_probes_as_they_do(tmp_path):
     staged = tmp_path / "copies"
     staged.mkdir()
     shutil.copy(shipped_checkpoint("mikasa-long", "retrieval"), staged)
-    data = DIR / "probe" / "mikasa-long"
+    data = [f for task in ("RememberColor3-Long", "SeqOfColors3-Long")  # two of the seven tasks
+            for f in sorted((DIR / "probe" / "mikasa-long").glob(f"{task}-*.npz"))]
     got = comparison.probe_rows(data, "mikasa-long", ("retrieval",), ("none",), checkpoints=staged)
     want = comparison.probe_rows(data, "mikasa-long", ("retrieval",), ("none",))
     pd.testing.assert_frame_equal(got, want)

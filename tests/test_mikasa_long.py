@@ -325,25 +325,32 @@ def test_the_ceiling_needs_no_reader(tmp_path):
 
 
 @needs_mikasa
-def test_a_run_of_the_whole_suite_is_told_which_tasks_the_shipped_readers_cover(tmp_path):
-    """The shipped mikasa-long readers are trained on RememberColor3-Long and SeqOfColors3-Long: `memarena run
-    --suite mikasa-long` says so before it starts, and an episode of another task is recorded as an
-    error with the reason on the real simulator, without stepping it."""
+def test_a_run_of_a_task_its_reader_was_not_trained_on_is_told_so_and_records_each_episode_with_the_reason(tmp_path):
+    """The shipped mikasa-long readers cover every card task. A reader trained on fewer (here the shipped
+    native reader with RememberColor3-Long alone in its record): `memarena run` says so before it starts,
+    and an episode of another task is recorded as an error with the reason on the real simulator,
+    without stepping it."""
     import subprocess
     import sys
 
+    import torch
+
+    from memarena.checkpoints import read_checkpoint, shipped_checkpoint
     from memarena.run.results import load_runs
 
+    raw, _ = read_checkpoint(shipped_checkpoint("mikasa-long", "native"))
+    assert sorted(raw["tasks"]) == sorted(t.name for t in SUITES.get("mikasa-long").card.tasks)
+    narrow = tmp_path / "rc3-native.pt"
+    torch.save({**raw, "tasks": [RC]}, narrow)
     result = subprocess.run([sys.executable, "-m", "memarena", "run", "--suite", "mikasa-long", "--policy", "native",
-                             "--tasks", "RememberColor5-Long-VLA-v0", "--episodes", "2", "--workers", "1",
-                             "--output", str(tmp_path)], capture_output=True, text=True, timeout=600,
-                            env=os.environ | {"COLUMNS": "200"})
+                             "--actor-option", f"checkpoint={narrow}", "--tasks", "RememberColor5-Long-VLA-v0",
+                             "--episodes", "2", "--workers", "1", "--output", str(tmp_path / "runs")],
+                            capture_output=True, text=True, timeout=600, env=os.environ | {"COLUMNS": "200"})
     assert result.returncode == 0, result.stdout + result.stderr
     said = " ".join((result.stdout + result.stderr).split())
-    assert ("mikasa-long-native.pt covers RememberColor3-Long-VLA-v0, SeqOfColors3-Long-VLA-v0; the 2 episodes of "
-            "RememberColor5-Long-VLA-v0 will not run") in said
-    assert "--tasks RememberColor3-Long-VLA-v0,SeqOfColors3-Long-VLA-v0 runs only those" in said
-    rows = load_runs([tmp_path]).rows
+    assert f"rc3-native.pt covers {RC}; the 2 episodes of RememberColor5-Long-VLA-v0 will not run" in said
+    assert f"--tasks {RC} runs only those" in said
+    rows = load_runs([tmp_path / "runs"]).rows
     assert len(rows) == 2 and (rows["status"] == "error").all() and (rows["steps"] == 0).all()
     assert rows["failure_reason"].str.startswith(
-        "TaskNotCovered: reference actor: checkpoint mikasa-long-native.pt has no reader for 'RememberColor5-Long-VLA-v0'").all()
+        "TaskNotCovered: reference actor: checkpoint rc3-native.pt has no reader for 'RememberColor5-Long-VLA-v0'").all()

@@ -425,7 +425,8 @@ def _recorded_long_episodes(n: int) -> list[Path]:
     """``n`` episodes the real simulator recorded (the shipped long-horizon probe set)."""
     from memarena.checkpoints import checkpoint_dir
 
-    files = sorted((checkpoint_dir() / "probe" / "mikasa-long").glob("*.npz"))[:n]
+    shipped = checkpoint_dir() / "probe" / "mikasa-long"
+    files = [f for task in ("RememberColor3-Long", "SeqOfColors3-Long") for f in sorted(shipped.glob(f"{task}-*.npz"))][:n]
     if len(files) < n:
         pytest.skip("no shipped long-horizon probe episodes")
     return files
@@ -588,11 +589,12 @@ def test_shipped_long_horizon_readers_are_trained_for_the_long_cards_memory_conf
     from memarena.reference.train import load
     from memarena.suites import memory_config_hash
 
-    memory = SUITES.get("mikasa-long").memory
+    spec = SUITES.get("mikasa-long")
+    memory = spec.memory
     budgets = set()
     for m in SHIPPED_MEMORIES:
         meta = load(shipped_checkpoint("mikasa-long", m)).meta
-        assert meta["memory"] == m and meta["tasks"] == ["RememberColor3-Long-VLA-v0", "SeqOfColors3-Long-VLA-v0"]
+        assert meta["memory"] == m and meta["tasks"] == sorted(t.name for t in spec.card.tasks)  # every card task
         assert meta["memory_config_hash"] == memory_config_hash(memory) != memory_config_hash(SUITES.get("mikasa").memory)
         assert json.loads(meta["reader_config"])["symbolic_elements"] == (m == "symbolic-gt")
         budgets.add((meta["data_hash"], meta["episodes"], meta["train"]))
@@ -600,22 +602,24 @@ def test_shipped_long_horizon_readers_are_trained_for_the_long_cards_memory_conf
 
 
 def test_shipped_long_symbolic_gt_reader_reads_held_out_orders_of_colours_from_the_store():
-    """The order is in the store as three class ids; the shipped reader reads it on the held-out
-    SeqOfColors3-Long episodes far above chance (1/504; 52% of the reads when it was trained)."""
+    """The order is in the store as class ids; the shipped reader reads it on the held-out
+    SeqOfColors3-Long episodes far above chance (1/504; 20% of the reads when it was trained), and
+    the colour of every held-out RememberColor-Long episode."""
     from memarena.reference.probe import probe
 
     rows = {r["task"]: r for r in probe("mikasa-long", "symbolic-gt", _shipped("probe/mikasa-long"))["rows"]}
+    assert all(r["n_episodes"] == 12 for r in rows.values()) and len(rows) == 7
     seq = rows["SeqOfColors3-Long-VLA-v0"]
-    assert seq["n_episodes"] == 12 and seq["accuracy"] >= 0.4, seq
-    assert rows["RememberColor3-Long-VLA-v0"]["accuracy"] >= 0.9
+    assert seq["accuracy"] >= 50 * seq["chance"], seq
+    assert all(rows[f"RememberColor{n}-Long-VLA-v0"]["accuracy"] >= 0.9 for n in (3, 5, 9))
 
 
 def test_shipped_long_native_reader_reads_the_cue_through_the_delay_and_masking_the_cue_breaks_it():
     from memarena.reference.probe import probe
 
-    data = _shipped("probe/mikasa-long")
-    plain = probe("mikasa-long", "native", data)["rows"][0]
-    masked = probe("mikasa-long", "native", data, intervene="mask:cue")["rows"][0]
+    data, tasks = _shipped("probe/mikasa-long"), ["RememberColor3-Long-VLA-v0"]
+    plain = probe("mikasa-long", "native", data, tasks=tasks)["rows"][0]
+    masked = probe("mikasa-long", "native", data, tasks=tasks, intervene="mask:cue")["rows"][0]
     assert plain["n_episodes"] >= 8 and plain["accuracy"] >= 0.9  # 3-way: chance 1/3
     assert masked["accuracy"] <= plain["chance"] + 0.15
 

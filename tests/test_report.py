@@ -552,14 +552,14 @@ def test_the_stored_long_comparison_counts_rememberColor3_long_on_first_answers(
     assert per.loc["current", "first_successes"] < per.loc["current", "successes"]
     checks = comparison.task_checks(table).set_index("task")
     assert checks.loc["RememberColor3-Long", "score"] == "first answer" and checks.loc["RememberColor3-Long", "counts"]
-    assert ("Memory score (first-answer success pooled over RememberColor3-Long, SeqOfColors3-Long)"
-            in comparison.checks_markdown(table))
+    assert ("Memory score (first-answer success pooled over BunchOfColors3-Long, BunchOfColors5-Long, RememberColor3-Long, "
+            "RememberColor5-Long, RememberColor9-Long, SeqOfColors3-Long, SeqOfColors5-Long)" in comparison.checks_markdown(table))
 
 
 def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solves_and_only_the_store_reads():
     """SeqOfColors3-Long meets the counting rule (floor at chance, ceiling above it). symbolic-gt, whose
     store holds the order as class ids, succeeds in some episodes; the pixel readers trained on the
-    same 30 episodes read no order (docs/reference.md), one retrieval episode aside."""
+    same 210 episodes of seven tasks read no order (docs/reference.md)."""
     from memarena.report import comparison
 
     table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_LONG_DIR))
@@ -572,30 +572,48 @@ def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solve
     assert comparison.task_checks(table).set_index("task").loc["SeqOfColors3-Long", "counts"]
 
 
-READERLESS_LONG = ("RememberColor5-Long", "RememberColor9-Long", "SeqOfColors5-Long", "BunchOfColors3-Long",
-                   "BunchOfColors5-Long")
+LONG_TASKS = ("RememberColor3-Long", "RememberColor5-Long", "RememberColor9-Long", "SeqOfColors3-Long", "SeqOfColors5-Long",
+              "BunchOfColors3-Long", "BunchOfColors5-Long")
 
 
-def test_the_stored_long_comparison_runs_the_ceiling_on_every_card_task_and_shows_the_readerless_ones_apart(tmp_path):
-    """The true-latent ceiling ran all seven mikasa-long card tasks (n = 20 each); the five no reader is
-    trained on are the executor's alone, in their own table, and stay out of the comparison proper and
-    its memory score."""
+def test_the_stored_long_comparison_runs_every_interface_on_every_card_task_and_every_task_counts(tmp_path):
+    """Every row (the ceiling, five pixel interfaces, the store, the floor) ran all seven mikasa-long card
+    tasks, n = 20 each; no task is left without a reader, every one counts, and the report shows one
+    table whose memory score pools all seven."""
     from memarena.report import comparison
     from memarena.report.render import render_report
 
     rows, probe = comparison.load_stored(comparison.COMPARISON_LONG_DIR)
     read, unread = comparison.reader_split(rows)
-    assert {comparison.short_task(t) for t in unread["task"]} == set(READERLESS_LONG)
-    assert {comparison.short_task(t) for t in read["task"]} == {"RememberColor3-Long", "SeqOfColors3-Long"}
-    assert set(unread.apply(comparison.label, axis=1)) == {"ceiling"}
-    assert (unread.groupby("task").size() == 20).all() and (unread["status"] == "ok").all()
+    assert unread.empty and (read["status"] == "ok").all()
+    labels = read.assign(interface=read.apply(comparison.label, axis=1))
+    sizes = labels.groupby(["interface", "task"]).size()
+    assert set(sizes.index.get_level_values("interface")) == {"ceiling", "native", "retrieval", "compression",
+                                                              "recurrent", "symbolic-gt", "current"}
+    assert {comparison.short_task(t) for t in sizes.index.get_level_values("task")} == set(LONG_TASKS)
+    assert len(sizes) == 49 and (sizes == 20).all()
+    checks = comparison.task_checks(comparison.comparison_table(rows, probe))
+    assert set(checks["task"]) == set(LONG_TASKS) and checks["counts"].all()
     render_report([tmp_path / "no-runs"], tmp_path / "rep")
     text = (tmp_path / "rep" / "comparison.md").read_text()
     long_ = text.split("## MIKASA-Robo long-horizon tasks (`mikasa-long`)")[1]
-    main, apart = long_.split("#### Tasks without a reader yet: the executor alone")
-    assert not any(t in main for t in READERLESS_LONG)
-    assert all(t in apart.split("####")[0] for t in READERLESS_LONG)
-    assert "pooled over RememberColor3-Long, SeqOfColors3-Long)" in main
+    assert "Tasks without a reader yet" not in long_
+    assert "pooled over BunchOfColors3-Long, BunchOfColors5-Long, RememberColor3-Long" in long_
+
+
+def test_on_the_stored_long_comparison_the_sets_of_colours_separate_native_and_retrieval_from_compression():
+    """BunchOfColors3/5-Long (a set of colours shown at once): native and retrieval succeed on most
+    first answers, compression's 64 tokens on almost none, the Wilson intervals apart; the recurrent
+    state is inside the floor's interval on every task (docs/reference.md)."""
+    from memarena.report import comparison
+
+    table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_LONG_DIR)).set_index(["interface", "task"])
+    for task in ("BunchOfColors3-Long", "BunchOfColors5-Long"):
+        for reader in ("native", "retrieval"):
+            assert table.loc[(reader, task), "first_ci_low"] > table.loc[("compression", task), "first_ci_high"]
+    for task in LONG_TASKS:
+        floor = table.loc[("current", task)]
+        assert floor["first_ci_low"] <= table.loc[("recurrent", task), "first_success"] <= floor["first_ci_high"]
 
 
 def test_the_stored_short_comparison_scores_remembercolor_on_first_answers_and_leaves_intercept_out():
