@@ -76,13 +76,28 @@ def test_the_page_loads_nothing_from_the_network_and_opens_on_the_grid(browser, 
     page.close()
 
 
+def click_header(page, suite: str, direction: str) -> None:
+    """Clicks ``suite``'s header and waits until the grid shows that order: DataTables sorts after
+    the click returns (a timer), so reading the rows at once can read the order before it."""
+    header = f"#grid thead th[data-suite='{suite}']"
+    page.click(header)
+    page.wait_for_selector(f"{header}.dt-ordering-{direction}", timeout=10_000)
+    page.wait_for_function("""([suite, direction]) => {
+        const t = document.getElementById("grid");
+        const i = Array.from(t.querySelectorAll("thead th")).findIndex(th => th.dataset.suite === suite);
+        const v = Array.from(t.querySelectorAll(":scope > tbody > tr[data-source]"))
+            .map(tr => parseFloat(tr.children[i].dataset.order));
+        return v.every((x, k) => k === 0 || (direction === "asc" ? v[k - 1] <= x : v[k - 1] >= x));
+    }""", arg=[suite, direction], timeout=10_000)
+
+
 def test_clicking_a_suite_header_sorts_the_rows_by_that_suite(browser, page_url):
     page = open_page(browser, page_url)
-    page.click("#grid thead th[data-suite='mikasa']")
+    click_header(page, "mikasa", "desc")
     scores = column_scores(page, "mikasa")
     assert scores == sorted(scores, reverse=True)  # best first
     assert visible_rows(page)[0].startswith("native+reference")  # 80.0, partial, above SimpleMemVLA's 74.0
-    page.click("#grid thead th[data-suite='mikasa']")
+    click_header(page, "mikasa", "asc")
     assert column_scores(page, "mikasa") == sorted(scores)
     page.close()
 
