@@ -13,6 +13,7 @@ from memarena.cards import libero, libero_plus, mikasa, rmbench, robomemarena, r
 from memarena.episode import EpisodeKey
 from memarena.report import layouts
 from memarena.report import tables as rt
+from memarena.report.comparison import short_task
 from memarena.report.paired import newcombe_paired_interval, paired_differences
 from memarena.report.published import load_columns, load_published
 from memarena.report.render import render_report
@@ -572,8 +573,7 @@ def test_the_stored_long_comparison_has_seqofcolors3_long_rows_the_ceiling_solve
     assert comparison.task_checks(table).set_index("task").loc["SeqOfColors3-Long", "counts"]
 
 
-LONG_TASKS = ("RememberColor3-Long", "RememberColor5-Long", "RememberColor9-Long", "SeqOfColors3-Long", "SeqOfColors5-Long",
-              "BunchOfColors3-Long", "BunchOfColors5-Long")
+LONG_TASKS = tuple(short_task(t.name) for t in mikasa.LONG_CARD.tasks)  # the card's seven
 
 
 def test_the_stored_long_comparison_runs_every_interface_on_every_card_task_and_every_task_counts(tmp_path):

@@ -56,11 +56,16 @@ def visible_rows(page) -> list[str]:
                                      "trs => trs.map(tr => tr.querySelector('td.model').innerText.replace(/^[+\\u2212]/, '').trim())")
 
 
+# the sort keys of one suite's column, top to bottom (a JS function of the suite's name)
+SCORES_JS = """suite => {
+    const t = document.getElementById("grid");
+    const i = Array.from(t.querySelectorAll("thead th")).findIndex(th => th.dataset.suite === suite);
+    return Array.from(t.querySelectorAll(":scope > tbody > tr[data-source]")).map(tr => parseFloat(tr.children[i].dataset.order));
+}"""
+
+
 def column_scores(page, suite: str) -> list[float]:
-    index = page.eval_on_selector("#grid", f"""t => Array.from(t.querySelectorAll('thead th'))
-        .findIndex(th => th.dataset.suite === '{suite}')""")
-    return page.eval_on_selector_all("#grid > tbody > tr[data-source]",
-                                     f"trs => trs.map(tr => parseFloat(tr.children[{index}].dataset.order))")
+    return page.evaluate(SCORES_JS, suite)
 
 
 def test_the_page_loads_nothing_from_the_network_and_opens_on_the_grid(browser, page_url):
@@ -82,13 +87,10 @@ def click_header(page, suite: str, direction: str) -> None:
     header = f"#grid thead th[data-suite='{suite}']"
     page.click(header)
     page.wait_for_selector(f"{header}.dt-ordering-{direction}", timeout=10_000)
-    page.wait_for_function("""([suite, direction]) => {
-        const t = document.getElementById("grid");
-        const i = Array.from(t.querySelectorAll("thead th")).findIndex(th => th.dataset.suite === suite);
-        const v = Array.from(t.querySelectorAll(":scope > tbody > tr[data-source]"))
-            .map(tr => parseFloat(tr.children[i].dataset.order));
+    page.wait_for_function(f"""([suite, direction]) => {{
+        const v = ({SCORES_JS})(suite);
         return v.every((x, k) => k === 0 || (direction === "asc" ? v[k - 1] <= x : v[k - 1] >= x));
-    }""", arg=[suite, direction], timeout=10_000)
+    }}""", arg=[suite, direction], timeout=10_000)
 
 
 def test_clicking_a_suite_header_sorts_the_rows_by_that_suite(browser, page_url):
