@@ -133,3 +133,68 @@ def test_an_unknown_late_task_is_refused_with_the_suites_tasks(bad):
 
     with pytest.raises(UnknownName, match="late/RememberColor3-Long-VLA-v0"):
         MikasaLateAdapter(SUITES.get("mikasa-late")).make(bad)
+
+
+def test_the_long_readers_read_a_late_task_through_its_base_task_and_the_plan_says_so():
+    from memarena.policies.actors.reference import ReferenceActor
+    from memarena.reference.latents import covers
+
+    assert covers(["RememberColor3-Long-VLA-v0"], LATE_RC)
+    assert not covers(["RememberColor3-Long-VLA-v0"], "late/BunchOfColors3-Long-VLA-v0")
+    assert not covers([LATE_RC], "RememberColor3-Long-VLA-v0")  # a late reader does not read the base task
+    spec = SUITES.get("mikasa-late")
+    name, covered = ReferenceActor.covered_tasks(spec, {"memory": "native"})
+    assert name == "mikasa-long-native.pt" and {t.name for t in spec.card.tasks} <= set(covered)
+    notices = ReferenceActor.option_defaults(spec, "native", {})["notices"]
+    assert any("reader of the base task" in n and LATE_RC in n for n in notices)
+    assert "notices" not in ReferenceActor.option_defaults(SUITES.get("mikasa-long"), "native", {})
+
+
+@needs_mikasa
+def test_the_native_reader_plays_a_late_task_and_reads_its_answer(tmp_path):
+    import hashlib
+
+    from memarena.checkpoints import shipped_checkpoint
+    from memarena.run.results import load_runs
+    from memarena.run.runner import RunConfig, run
+
+    summary = run(RunConfig(suite="mikasa-late", policy="native", actor="reference", tasks=(LATE_RC,), episodes=1,
+                            workers=1, output=tmp_path, run_name="native"))
+    rows = load_runs([summary.run_dir]).rows
+    assert rows["status"].tolist() == ["ok"]  # not TaskNotCovered
+    assert rows["checkpoint_sha256"].iloc[0] == hashlib.sha256(shipped_checkpoint("mikasa-late", "native").read_bytes()).hexdigest()
+    assert json.loads(rows["info"].iloc[0])["actor"]["answer_reads"] > 0
+
+
+def test_the_stored_late_comparison_is_the_shipped_long_readers_and_the_docs_quote_its_table():
+    """``results/comparison-late/``: n = 20 per cell, read by the shipped ``mikasa-long`` readers; both
+    tasks count; native's first answers lie above retrieval's on the set of colours; docs/reference.md
+    prints the table the rows give."""
+    import hashlib
+    from pathlib import Path
+
+    from memarena.checkpoints import shipped_checkpoint
+    from memarena.report import comparison
+
+    rows, probe = comparison.load_stored(comparison.COMPARISON_LATE_DIR)
+    assert (rows["status"] == "ok").all() and (rows["suite"] == "mikasa-late").all()
+    for memory in ("native", "retrieval", "current"):
+        sha = hashlib.sha256(shipped_checkpoint("mikasa-late", memory).read_bytes()).hexdigest()
+        assert set(rows.loc[rows["policy"].eq(memory) & rows["checkpoint_sha256"].ne(""), "checkpoint_sha256"]) == {sha}
+    table = comparison.comparison_table(rows, probe).set_index(["interface", "task"])
+    ran = table.reset_index()
+    ran = ran[(ran["n"] > 0) & (ran["task"] != "mean")]  # compression, recurrent, symbolic-gt: probed only
+    assert set(ran["interface"]) == {"ceiling", "native", "retrieval", "current"} and (ran["n"] == 20).all()
+    assert set(ran["task"]) == {LATE_RC[:-7], "late/BunchOfColors3-Long"} and len(ran) == 8
+    checks = comparison.task_checks(table.reset_index())
+    assert checks["counts"].all() and len(checks) == 2
+    bunch = "late/BunchOfColors3-Long"
+    assert table.loc[("native", bunch), "first_ci_low"] > table.loc[("retrieval", bunch), "first_ci_high"]
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "reference.md").read_text()
+
+    def cell(iface, task):
+        r = table.loc[(iface, task)]
+        return f"{100 * r['first_success']:.0f} [{100 * r['first_ci_low']:.0f}, {100 * r['first_ci_high']:.0f}]"
+
+    for iface in ("ceiling", "native", "retrieval"):
+        assert f"| {iface} | {cell(iface, LATE_RC[:-7])} | {cell(iface, bunch)} |" in doc, iface

@@ -286,6 +286,38 @@ def test_the_shipped_training_set_holds_the_compact_recordings_of_every_card_tas
     assert f"`{data_hash(files)}`" in doc  # the documented data hash is this set's
 
 
+def test_training_names_the_answers_its_recordings_never_hold_and_the_shipped_long_set_misses_colour_6():
+    """A class no training episode holds cannot be learned by any interface's reader: RememberColor9-Long's
+    30 shipped episodes never show colour 6, which three of the protocol's 20 episodes draw (the
+    comparison's failures of every reader there), and ``train`` says so before it trains."""
+    from memarena.checkpoints import checkpoint_dir
+    from memarena.reference.collect import episode_files, load_episode
+    from memarena.reference.train import label_gaps
+
+    assert label_gaps({"RememberColor3-Long-VLA-v0": [np.asarray(0), np.asarray(2)]}) == {"RememberColor3-Long-VLA-v0": [1]}
+    assert label_gaps({SEQ: [np.asarray([0, 1, 2]), np.asarray([3, 4, 5]), np.asarray([6, 7, 8])]}) == {}
+    assert label_gaps({"InterceptMedium-VLA-v0": [np.asarray([0.1, 0.6])]}) == {}  # continuous: no classes
+    seen: dict = {}
+    for f in episode_files(checkpoint_dir() / "train" / "mikasa-long"):
+        ep = load_episode(f)
+        seen.setdefault(ep["meta"]["task"], []).append(np.asarray(ep["latent"][-1]))
+    assert label_gaps(seen) == {"RememberColor9-Long-VLA-v0": [6]}
+
+
+def test_train_warns_of_an_answer_its_recordings_never_hold(tmp_path):
+    pytest.importorskip("torch")
+    from memarena.checkpoints import checkpoint_dir
+    from memarena.reference.collect import episode_files
+    from memarena.reference.train import TrainConfig, train
+
+    two = episode_files(checkpoint_dir() / "train" / "mikasa-long", ["RememberColor3-Long-VLA-v0"])[:2]
+    said: list[str] = []
+    train("current", two, tmp_path / "r.pt", suite="mikasa-long", config=TrainConfig(steps=1, mask_variants=0),
+          log=said.append)
+    warned = [m for m in said if "warning" in m]
+    assert len(warned) == 1 and "RememberColor3-Long-VLA-v0: cue_colour" in warned[0] and "never appears" in warned[0]
+
+
 def test_sequence_and_set_heads_train_on_their_own_losses():
     """A sequence head is scored position by position (cross-entropy over 9 colours each), a set head
     colour by colour (in the set or not): uniform outputs cost exactly L·ln 9 and 9·ln 2."""

@@ -86,7 +86,7 @@ def test_the_page_loads_nothing_from_the_network_and_opens_on_the_grid(browser, 
     assert page.eval_on_selector("main, body", "b => b.querySelector('section').id") == "leaderboard"
     assert page.locator("table.paper").count() == PAPER_TABLES
     images = page.eval_on_selector_all("figure img", "imgs => imgs.map(i => [i.alt, i.naturalWidth])")
-    assert {alt for alt, _ in images} == {"radar", "interfaces", "interfaces_long", "robomme_categories"}
+    assert {alt for alt, _ in images} == {"radar", "interfaces", "interfaces_long", "interfaces_late", "robomme_categories"}
     assert all(width > 600 for _, width in images)
     assert page.inner_text("#count") == f"{len(visible_rows(page))} of {len(visible_rows(page))} rows"
     page.close()

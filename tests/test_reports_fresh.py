@@ -43,7 +43,7 @@ def test_the_committed_report_holds_the_page_the_tables_and_the_figures():
     for name in ("index.html", "leaderboard.md", "leaderboard.json", "tables.md", "tables.tex", "references.bib",
                  "comparison.md", "recomputation.md", "tables/mikasa.tex", "tables/mikasa.md"):
         assert (COMMITTED / name).stat().st_size > 0, name
-    for figure in ("radar", "interfaces", "interfaces_long", "robomme_categories"):
+    for figure in ("radar", "interfaces", "interfaces_long", "interfaces_late", "robomme_categories"):
         for ext in ("png", "pdf", "csv"):
             assert (COMMITTED / f"{figure}.{ext}").stat().st_size > 0, f"{figure}.{ext}"
     assert "No reproduced runs found." in (COMMITTED / "summary.md").read_text()  # published data alone

@@ -23,9 +23,10 @@ scene, colours, cue and delay lengths, success rule) behind a lead, built by
 * Memory configuration: ``mikasa-long``'s (``LONG_MEMORY``: T_w = 60 s, f_v = 2 fps, K = 120,
   stride 10) and the base task's memory query, so one set of readers can read both suites
   (``checkpoints="mikasa-long"``). The shipped ``mikasa-long-<memory>.pt`` readers were trained on
-  ``mikasa-long`` recordings alone and name those tasks, so a run of a pixel reader here records
-  each episode as ``TaskNotCovered`` until readers trained on this suite's recordings are shipped;
-  the ceiling (``--actor-option latent=true``) and the oracle run it today.
+  ``mikasa-long`` recordings alone, where every cue starts at step 0; a reader reads a late task
+  through its base task (:func:`memarena.reference.latents.covers`), and the plan says so. That is
+  the same shift for every interface's reader: the stored comparison under
+  ``results/comparison-late/`` measures what it costs each of them.
 * In the privileged state the env reports ``state.cue_start_per_env`` (= L) and
   ``state.cue_steps_per_env`` as the step the cue *ends* (L + cue), so every consumer that reads the
   answer phase from ``cue_steps_per_env + empty_steps_per_env`` reads it right.

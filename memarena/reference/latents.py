@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -153,6 +153,14 @@ ANSWER_KEYS: dict[str, tuple[str, ...]] = {
 _COLOURS = 9
 # InterceptSlow/Medium/Fast: vx ~ U(0, 0.05), vy ~ U(VELOCITY_RANGE) (intercept_vla.py)
 _VY = {"InterceptSlow": (0.25, 0.5), "InterceptMedium": (0.5, 0.75), "InterceptFast": (0.75, 1.0)}
+
+
+def covers(trained: Sequence[str], task: str) -> bool:
+    """Whether a reader trained on the tasks ``trained`` reads ``task``: one of them, or a
+    ``mikasa-late`` task whose base task is one of them (the same env, memory query and memory
+    configuration; the lead puts the cue later than any the reader saw in training, which every
+    interface's reader meets alike)."""
+    return task in trained or base_task(task) in trained
 
 
 def latent_for(task: str) -> LatentSpec:

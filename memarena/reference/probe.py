@@ -34,7 +34,7 @@ import numpy as np
 from memarena.episode import EpisodeKey
 from memarena.errors import UsageError
 from memarena.reference.collect import episode_files, load_episode
-from memarena.reference.latents import latent_for
+from memarena.reference.latents import covers, latent_for
 from memarena.reference.train import cue_phases, cue_start, cued, load, make_memory, query_steps, replay
 from memarena.registry import MEMORY, SUITES
 
@@ -106,8 +106,7 @@ def reads(suite: str, memory: str, data: Path | list[Path], checkpoint: Path | s
             raise UsageError(f"{path}'s {memory} weights were trained with memory options {trained or '{}'}; "
                              f"{memory_options} gives parts of another shape ({str(e).splitlines()[-1].strip()})") from e
         module.eval()
-    files = episode_files(data, tasks or loaded.meta["tasks"])
-    files = [f for f in files if load_episode(f)["meta"]["task"] in loaded.meta["tasks"]]
+    files = [f for f in episode_files(data, tasks) if covers(loaded.meta["tasks"], load_episode(f)["meta"]["task"])]
     if not files:
         raise UsageError(f"no held-out episodes under {data} for {loaded.meta['tasks']}")
     hz = spec_suite.memory.control_hz

@@ -517,6 +517,23 @@ def check_recorded_on(raws: list[dict[str, Any]], files: list[Path], suite: Any)
                              f"episodes of {suite.name!r} with `memarena collect --suite {suite.name}`")
 
 
+def label_gaps(latents: dict[str, list[np.ndarray]]) -> dict[str, list[int]]:
+    """Per task, the classes of its memory query that none of its episodes' latents (``{task: [latent,
+    ...]}``) holds: a reader trained on them has never seen those answers and reads them as another
+    (a colour of RememberColor9-Long absent from 30 episodes is read wrong at every decision, whatever
+    the interface). Tasks with a continuous latent, and those that miss nothing, are left out."""
+    out = {}
+    for task, values in latents.items():
+        spec = latent_for(task)
+        if spec.kind == "continuous" or not spec.n:
+            continue
+        held = {int(v) for value in values for v in np.asarray(value).reshape(-1)}
+        missing = [c for c in range(spec.n) if c not in held]
+        if missing:
+            out[task] = missing
+    return out
+
+
 def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = "mikasa", tasks: list[str] | None = None,
           config: TrainConfig | None = None, memory_options: dict[str, Any] | None = None, log=print,
           resume: bool = True, save_every: int = 25, reader_options: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -575,12 +592,17 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
     del first
     maskable = not getattr(MEMORY.get(memory_name), "reads_privileged", False)  # as the runner checks interventions
     variants: list[list[Episode]] = []  # per recorded episode: the plain replay, then its masked replays
+    seen: dict[str, list[np.ndarray]] = {}
     for f in files:  # one recording in memory at a time: only its training form is kept
         r = load_episode(f)
+        seen.setdefault(r["meta"]["task"], []).append(np.asarray(r["latent"][-1]))
         spans = mask_spans(r, latent_for(r["meta"]["task"]), cfg.mask_variants, cfg.seed, f.name) if maskable else []
         variants.append([build_episode(r, memory_name, mcfg, memory_options, mask=m, use_current=rcfg.use_current)
                          for m in [None, *spans]])
     n_masked = sum(len(v) - 1 for v in variants)
+    for task, missing in label_gaps(seen).items():
+        log(f"{memory_name}: warning: {task}: {latent_for(task).name} {', '.join(map(str, missing))} never appears in "
+            f"its {len(seen[task])} recorded episodes, so the reader cannot learn to read it; record more episodes")
     if any(it is not None and it.sym_ids is not None for it in variants[0][0].items):
         rcfg = replace(rcfg, symbolic_elements=True)  # a symbolic store's integer lists as classes
     reader = seeded_reader(rcfg, cfg.seed)  # seeded on its own: made here or earlier, the same weights

@@ -26,7 +26,8 @@ The stored form lives under ``results/comparison/``: ``runs.csv`` (the run rows'
 ``probe.csv`` (probe rows), written by :func:`memarena.reference.comparison.store`; :func:`load_stored`
 reads them back, :func:`to_markdown` renders the table the report embeds. The long-horizon
 comparison (suite ``mikasa-long``) is stored the same way under ``results/comparison-long/``, with
-its mechanism measurements (:mod:`memarena.reference.mechanism`) beside it.
+its mechanism measurements (:mod:`memarena.reference.mechanism`) beside it, and the late-cue one
+(``mikasa-late``, read by the ``mikasa-long`` readers) under ``results/comparison-late/``.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from memarena.report.stats import wilson_interval
 
 COMPARISON_DIR = RESULTS_DIR / "comparison"  # the stored comparison the report embeds (short MIKASA tasks)
 COMPARISON_LONG_DIR = RESULTS_DIR / "comparison-long"  # the long-horizon one (suite mikasa-long)
+COMPARISON_LATE_DIR = RESULTS_DIR / "comparison-late"  # the late-cue one (suite mikasa-late, memarena's variant)
 
 
 class Stored(NamedTuple):
@@ -58,7 +60,10 @@ class Stored(NamedTuple):
 STORED = {"mikasa": Stored("MIKASA-Robo short tasks (`mikasa`)", COMPARISON_DIR, "interfaces",
                            "Controlled comparison of memory interfaces (MIKASA-Robo, reference reader)"),
           "mikasa-long": Stored("MIKASA-Robo long-horizon tasks (`mikasa-long`)", COMPARISON_LONG_DIR, "interfaces_long",
-                                "Controlled comparison of memory interfaces (MIKASA-Robo long-horizon, reference reader)")}
+                                "Controlled comparison of memory interfaces (MIKASA-Robo long-horizon, reference reader)"),
+          "mikasa-late": Stored("MIKASA-Robo long-horizon tasks with a late cue (`mikasa-late`, memarena's variant)",
+                                COMPARISON_LATE_DIR, "interfaces_late",
+                                "Controlled comparison of memory interfaces (late cue, mikasa-long readers)")}
 # mechanism measurements stored beside a comparison (file -> heading), rendered under its table
 MECHANISMS = {"retrieval_coverage.csv": "Retrieval's uniform picks and the cue",
               "probe_decay.csv": "Probe accuracy by time since the cue ended",

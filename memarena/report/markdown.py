@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from memarena.report import comparison
+from memarena.report import budget, comparison
 from memarena.report.escape import md_escape
 from memarena.report.labels import LEGEND, label_cells, label_headers, provenance_notes, row_groups
 from memarena.report.summary import summarize, to_markdown
@@ -157,4 +157,18 @@ def comparison_markdown(rows: pd.DataFrame) -> str:
             parts.append(f"\n## {title}\n" + "".join(section))
     if len(parts) == 1:
         parts.append("\nNo comparison runs yet: see docs/reference.md.\n")
+    parts.append(budget_section())
     return "".join(parts)
+
+
+def budget_section() -> str:
+    """Retrieval's budget swept (:mod:`memarena.report.budget`), beside native, from the stored
+    comparisons and the sweep's rows; empty where no sweep is stored."""
+    cover, sweep = budget.load_sweep()
+    stored = [comparison.load_stored(c.directory)[0] for c in comparison.STORED.values() if (c.directory / "runs.csv").exists()]
+    table = budget.budget_table(cover, sweep, pd.concat(stored, ignore_index=True) if stored else pd.DataFrame())
+    if table.empty:
+        return ""
+    return (f"\n## Retrieval's budget swept (`results/{budget.BUDGET_DIR.name}/`)\n\n"
+            "Where 8 uniform picks lose evidence, the picks swept to K = 16 and 32, beside native's window.\n\n"
+            + budget.budget_markdown(table) + "\n")

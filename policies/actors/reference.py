@@ -71,7 +71,7 @@ from memarena.demand import RENDER_NONE, RenderRequest, cameras
 from memarena.episode import ActionSpec, EpisodeKey, Frame
 from memarena.errors import TaskNotCovered, UsageError
 from memarena.memory import MemoryContext
-from memarena.reference.latents import LatentSpec, family_of, latent_for
+from memarena.reference.latents import LatentSpec, covers, family_of, latent_for
 from memarena.registry import MEMORY
 from memarena.suites import memory_config_hash
 
@@ -271,25 +271,36 @@ class ReferenceActor(ActorBase):
         trained = str(read_checkpoint(path)[0].get("memory", "")) if given else str(chosen or policy)
         if policy in LEARNED and trained == policy:
             out["memory_options"] = {"checkpoint": str(given) if given else path.name}
+        notices = []
         if trained != policy:
-            out["notices"] = (f"reference actor: memory {policy!r} is read by {path.name}, a reader trained through "
-                              f"{trained!r}, not {policy!r} (`{train_command(suite.name, policy)}` trains its own)",)
+            notices.append(f"reference actor: memory {policy!r} is read by {path.name}, a reader trained through "
+                           f"{trained!r}, not {policy!r} (`{train_command(suite.name, policy)}` trains its own)")
+        tasks = tuple(read_checkpoint(path)[0].get("tasks", ()))
+        by_base = [t.name for t in suite.card.tasks if t.name not in tasks and covers(tasks, t.name)]
+        if by_base:  # a late cue: no recording the reader learned from had one
+            notices.append(f"reference actor: {path.name} reads {', '.join(by_base)} with the reader of the base task; "
+                           "it was trained on cues that start at step 0")
+        if notices:
+            out["notices"] = tuple(notices)
         return out
 
     @classmethod
     def covered_tasks(cls, suite: Any, actor_options: Mapping[str, Any]) -> tuple[str, tuple[str, ...]] | None:
-        """The tasks the run's reader was trained on (its checkpoint's ``tasks``), as ``(name of the
+        """The tasks the run's reader reads (its checkpoint's ``tasks``, then the suite's tasks whose
+        base task is one of them: :func:`memarena.reference.latents.covers`), as ``(name of the
         checkpoint, tasks)``; None where the run reads no checkpoint it names (the true latent, or a
         reader chosen at the first decision). A missing file is a usage error here, at planning, before
         the run directory is written."""
         if str(actor_options.get("latent", "read")) != "read" or not (actor_options.get("checkpoint") or actor_options.get("memory")):
             return None
         path = _existing_checkpoint(suite.name, actor_options.get("checkpoint"), actor_options.get("memory"))
-        return path.name, tuple(read_checkpoint(path)[0].get("tasks", ()))
+        trained = tuple(read_checkpoint(path)[0].get("tasks", ()))
+        return path.name, trained + tuple(t.name for t in suite.card.tasks if t.name not in trained and covers(trained, t.name))
 
     def check_task(self, task: str) -> None:
-        """Raises :class:`TaskNotCovered` where the loaded reader was not trained on ``task``."""
-        if self.loaded is not None and task not in self.loaded.meta["tasks"]:
+        """Raises :class:`TaskNotCovered` where the loaded reader does not read ``task`` (neither it nor its
+        base task is one it was trained on)."""
+        if self.loaded is not None and not covers(self.loaded.meta["tasks"], task):
             raise TaskNotCovered(f"reference actor: checkpoint {self.loaded.path.name} has no reader for {task!r} "
                                  f"(trained on {', '.join(self.loaded.meta['tasks'])})")
 
