@@ -28,13 +28,13 @@ def load_sweep(directory: Path = BUDGET_DIR) -> tuple[pd.DataFrame, pd.DataFrame
     directory = Path(directory)
     if not (directory / "coverage.csv").exists():
         return pd.DataFrame(), pd.DataFrame()
+    from memarena.report.comparison import load_stored
+
     cover = pd.read_csv(directory / "coverage.csv")
-    rows = pd.read_csv(directory / "runs.csv", keep_default_na=False, dtype={"checkpoint_sha256": str}) \
-        if (directory / "runs.csv").exists() else pd.DataFrame()
-    if len(rows):
-        rows["success"] = rows["success"].astype(str).str.lower().isin(("true", "1"))
-        rows["answer_changes"] = pd.to_numeric(rows["answer_changes"], errors="coerce")
-        rows["tokens_per_decision_mean"] = pd.to_numeric(rows.get("tokens_per_decision_mean"), errors="coerce")
+    if not (directory / "runs.csv").exists():
+        return cover, pd.DataFrame()
+    rows = load_stored(directory)[0]  # the stored comparisons' form, read as they are
+    rows["tokens_per_decision_mean"] = pd.to_numeric(rows["tokens_per_decision_mean"], errors="coerce")
     return cover, rows
 
 

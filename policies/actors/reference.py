@@ -275,8 +275,7 @@ class ReferenceActor(ActorBase):
         if trained != policy:
             notices.append(f"reference actor: memory {policy!r} is read by {path.name}, a reader trained through "
                            f"{trained!r}, not {policy!r} (`{train_command(suite.name, policy)}` trains its own)")
-        tasks = tuple(read_checkpoint(path)[0].get("tasks", ()))
-        by_base = [t.name for t in suite.card.tasks if t.name not in tasks and covers(tasks, t.name)]
+        by_base = read_by_base(suite, tuple(read_checkpoint(path)[0].get("tasks", ())))
         if by_base:  # a late cue: no recording the reader learned from had one
             notices.append(f"reference actor: {path.name} reads {', '.join(by_base)} with the reader of the base task; "
                            "it was trained on cues that start at step 0")
@@ -295,7 +294,7 @@ class ReferenceActor(ActorBase):
             return None
         path = _existing_checkpoint(suite.name, actor_options.get("checkpoint"), actor_options.get("memory"))
         trained = tuple(read_checkpoint(path)[0].get("tasks", ()))
-        return path.name, trained + tuple(t.name for t in suite.card.tasks if t.name not in trained and covers(trained, t.name))
+        return path.name, trained + read_by_base(suite, trained)
 
     def check_task(self, task: str) -> None:
         """Raises :class:`TaskNotCovered` where the loaded reader does not read ``task`` (neither it nor its
@@ -427,6 +426,12 @@ class ReferenceActor(ActorBase):
         # the ceiling (latent="true") also takes its latent at decisions only, as the reader does
         self._count_answer(frame.privileged, self.last_latent, new_read=False)
         return self.executor.act(frame.privileged, self.last_latent, new_read=False)
+
+
+def read_by_base(suite: Any, trained: tuple[str, ...]) -> tuple[str, ...]:
+    """The suite's tasks a reader trained on ``trained`` reads through their base task alone
+    (:func:`memarena.reference.latents.covers`): ``mikasa-late``'s, for the ``mikasa-long`` readers."""
+    return tuple(t.name for t in suite.card.tasks if t.name not in trained and covers(trained, t.name))
 
 
 def train_command(suite: str, policy: str) -> str:
