@@ -167,9 +167,10 @@ def test_the_native_reader_plays_a_late_task_and_reads_its_answer(tmp_path):
 
 
 def test_the_stored_late_comparison_is_the_shipped_long_readers_and_the_docs_quote_its_table():
-    """``results/comparison-late/``: n = 20 per cell, read by the shipped ``mikasa-long`` readers; both
-    tasks count; native's first answers lie above retrieval's on the set of colours; docs/reference.md
-    prints the table the rows give."""
+    """``results/comparison-late/``: the ceiling and all six interfaces, n = 20 per cell, read by the
+    shipped ``mikasa-long`` readers; both tasks count; native's first answers lie above retrieval's,
+    compression's and the recurrent state's on the set of colours; docs/reference.md prints the table
+    the rows give."""
     import hashlib
     from pathlib import Path
 
@@ -178,23 +179,26 @@ def test_the_stored_late_comparison_is_the_shipped_long_readers_and_the_docs_quo
 
     rows, probe = comparison.load_stored(comparison.COMPARISON_LATE_DIR)
     assert (rows["status"] == "ok").all() and (rows["suite"] == "mikasa-late").all()
-    for memory in ("native", "retrieval", "current"):
+    for memory in ("native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"):
         sha = hashlib.sha256(shipped_checkpoint("mikasa-late", memory).read_bytes()).hexdigest()
         assert set(rows.loc[rows["policy"].eq(memory) & rows["checkpoint_sha256"].ne(""), "checkpoint_sha256"]) == {sha}
     table = comparison.comparison_table(rows, probe).set_index(["interface", "task"])
     ran = table.reset_index()
-    ran = ran[(ran["n"] > 0) & (ran["task"] != "mean")]  # compression, recurrent, symbolic-gt: probed only
-    assert set(ran["interface"]) == {"ceiling", "native", "retrieval", "current"} and (ran["n"] == 20).all()
-    assert set(ran["task"]) == {LATE_RC[:-7], "late/BunchOfColors3-Long"} and len(ran) == 8
+    ran = ran[ran["task"] != "mean"]
+    assert set(ran["interface"]) == {"ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt",
+                                     "current"} and (ran["n"] == 20).all()
+    assert set(ran["task"]) == {LATE_RC[:-7], "late/BunchOfColors3-Long"} and len(ran) == 14
     checks = comparison.task_checks(table.reset_index())
     assert checks["counts"].all() and len(checks) == 2
     bunch = "late/BunchOfColors3-Long"
-    assert table.loc[("native", bunch), "first_ci_low"] > table.loc[("retrieval", bunch), "first_ci_high"]
+    for other in ("retrieval", "compression", "recurrent"):
+        assert table.loc[("native", bunch), "first_ci_low"] > table.loc[(other, bunch), "first_ci_high"], other
     doc = (Path(__file__).resolve().parents[1] / "docs" / "reference.md").read_text()
 
     def cell(iface, task):
         r = table.loc[(iface, task)]
         return f"{100 * r['first_success']:.0f} [{100 * r['first_ci_low']:.0f}, {100 * r['first_ci_high']:.0f}]"
 
-    for iface in ("ceiling", "native", "retrieval"):
-        assert f"| {iface} | {cell(iface, LATE_RC[:-7])} | {cell(iface, bunch)} |" in doc, iface
+    for iface in ("ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"):
+        name = "floor (current)" if iface == "current" else iface
+        assert f"| {name} | {cell(iface, LATE_RC[:-7])} | {cell(iface, bunch)} | {cell(iface, 'mean')} |" in doc, iface
