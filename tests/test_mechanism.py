@@ -135,19 +135,22 @@ def test_a_late_cue_is_lost_by_the_uniform_picks_once_the_stream_outgrows_it(tmp
     assert retrieval_coverage(at0, "mikasa-late", k=8).iloc[0]["covered"] == 1.0
 
 
-def test_the_stored_order_reads_of_the_shipped_native_reader_are_what_order_reads_gives():
-    """``results/order-reader/experiments.csv``'s first recipe is the shipped long native reader: per
-    position of SeqOfColors3-Long's order and for the whole order, on the held-out episodes."""
+@pytest.mark.parametrize("recipe", ["cls-30", "positions-60"])
+def test_the_stored_order_reads_of_a_recipe_are_what_order_reads_gives_on_its_reader(recipe):
+    """``results/order-reader/experiments.csv``: per position of SeqOfColors3-Long's order and for the
+    whole order, on the held-out episodes, as its reader reads them. The first recipe is the shipped
+    long native reader; ``positions-60`` (position tokens, 30 more recorded orders) is kept beside it."""
     import pandas as pd
 
     from memarena.reference.mechanism import order_reads
 
     task = "SeqOfColors3-Long-VLA-v0"
-    got = order_reads("mikasa-long", "native", SHIPPED / "probe" / "mikasa-long", SHIPPED / "mikasa-long-native.pt",
-                      tasks=[task])
+    here = SHIPPED.parents[1] / "results" / "order-reader"
+    reader = SHIPPED / "mikasa-long-native.pt" if recipe == "cls-30" else here / f"{recipe}.pt"
+    got = order_reads("mikasa-long", "native", SHIPPED / "probe" / "mikasa-long", reader, tasks=[task])
     assert list(got["position"]) == ["1", "2", "3", "all"]
-    stored = pd.read_csv(SHIPPED.parents[1] / "results" / "order-reader" / "experiments.csv", dtype={"position": str})
-    stored = stored[(stored["recipe"] == "cls-30") & (stored["task"] == task) & (stored["position"] != "probe")]
+    stored = pd.read_csv(here / "experiments.csv", dtype={"position": str})
+    stored = stored[(stored["recipe"] == recipe) & (stored["task"] == task) & (stored["position"] != "probe")]
     pd.testing.assert_frame_equal(got.reset_index(drop=True), stored[list(got.columns)].reset_index(drop=True),
                                   check_exact=False, rtol=1e-9)
     assert got.set_index("position").loc["all", "accuracy"] <= got["accuracy"].iloc[:3].min()  # an order needs every colour
