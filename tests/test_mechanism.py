@@ -154,3 +154,26 @@ def test_the_stored_order_reads_of_a_recipe_are_what_order_reads_gives_on_its_re
     pd.testing.assert_frame_equal(got.reset_index(drop=True), stored[list(got.columns)].reset_index(drop=True),
                                   check_exact=False, rtol=1e-9)
     assert got.set_index("position").loc["all", "accuracy"] <= got["accuracy"].iloc[:3].min()  # an order needs every colour
+
+
+def test_docs_quote_every_stored_order_reader_recipe():
+    """docs/reference.md ("Reading an order") prints each recipe's row of
+    ``results/order-reader/experiments.csv``: per position, the whole order, and RememberColor9-Long's probe."""
+    import pandas as pd
+
+    root = SHIPPED.parents[1]
+    stored = pd.read_csv(root / "results" / "order-reader" / "experiments.csv", dtype={"position": str})
+    doc = (root / "docs" / "reference.md").read_text()
+
+    def pct(x: float) -> str:
+        return f"{100 * x:.1f}".removesuffix(".0")
+
+    for recipe, g in stored.groupby("recipe", sort=False):
+        cells = []
+        for task in ("SeqOfColors3-Long-VLA-v0", "SeqOfColors5-Long-VLA-v0"):
+            t = g[g["task"] == task].set_index("position")["accuracy"]
+            positions = [p for p in t.index if p.isdigit()]
+            cells += [" / ".join(f"{100 * t[p]:.0f}" for p in positions) + "%", pct(t["all"]) + "%"]
+        rc9 = g[(g["task"] == "RememberColor9-Long-VLA-v0") & (g["position"] == "probe")]["accuracy"].iloc[0]
+        row = " | ".join(cells + [f"{100 * rc9:.0f}%"]) + " |"
+        assert any(line.startswith(f"| `{recipe}`") and line.endswith(row) for line in doc.splitlines()), (recipe, row)
