@@ -87,6 +87,20 @@ def test_tasks_without_a_reader_are_run_by_the_rows_that_read_no_checkpoint_alon
                        "comparison-mikasa-long-oracle-n20": ("A", "B", "C")}
 
 
+def test_a_resumed_row_says_what_this_call_ran_apart_from_the_rows_already_there(tmp_path, monkeypatch):
+    """A resumed run's summary counts the episodes this call ran; the log line says so, and how many
+    rows the run already held, so a finished run does not read as "0/0 successes"."""
+    from memarena.reference import comparison
+    from memarena.run.runner import RunSummary
+
+    monkeypatch.setattr(comparison, "run", lambda config: RunSummary(tmp_path / config.run_name, planned=40,
+                                                                     already_done=38, ran=2, successes=1, counted=2))
+    said = []
+    comparison.run_rows(["ceiling"], ("A",), 20, tmp_path, "mikasa-long", log=said.append)
+    assert said == [f"ceiling: 1/2 successes in the 2 episodes run now (0 errors, 0 infra; 38 already in "
+                    f"{tmp_path / 'comparison-mikasa-long-ceiling-n20'})"]
+
+
 def test_a_folder_of_retrained_readers_is_run_under_its_own_run_names(tmp_path, monkeypatch):
     """``checkpoints=DIR`` points every reader row at the file of the shipped name in DIR (the actor's
     checkpoint, and a learned memory's weights), under run names that end with DIR's name, so its

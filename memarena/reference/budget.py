@@ -41,7 +41,8 @@ def run_sweep(suite: str, tasks: tuple[str, ...], episodes: int = 20, ks: tuple[
         s = run(RunConfig(suite=suite, tasks=tuple(tasks), episodes=episodes, output=Path(output), resume=True,
                           workers=workers, run_name=run_name(suite, k, episodes), policy="retrieval",
                           actor="reference", actor_options={"memory": "retrieval"}, memory_options={"k": int(k)}))
-        log(f"retrieval k={k}: {s.successes}/{s.counted} successes in {s.run_dir}")
+        log(f"retrieval k={k}: {s.successes}/{s.counted} successes in the {s.ran} episodes run now "
+            f"({s.already_done} already in {s.run_dir})")
         dirs.append(s.run_dir)
     return dirs
 

@@ -69,7 +69,9 @@ def run_rows(labels: list[str], tasks: tuple[str, ...] = TASKS, episodes: int = 
             name += f"-{Path(checkpoints).name}"
         s = run(RunConfig(suite=suite, tasks=planned, episodes=episodes, output=Path(output),
                           resume=True, workers=workers, run_name=name, **c))
-        log(f"{label_}: {s.successes}/{s.counted} successes ({s.errors} errors, {s.infra_errors} infra) in {s.run_dir}")
+        # a resumed run counts what this call ran; the rows already there are said apart
+        log(f"{label_}: {s.successes}/{s.counted} successes in the {s.ran} episodes run now ({s.errors} errors, "
+            f"{s.infra_errors} infra; {s.already_done} already in {s.run_dir})")
         dirs.append(s.run_dir)
     return dirs
 
