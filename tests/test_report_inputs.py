@@ -231,11 +231,12 @@ def test_a_full_disk_leaves_the_earlier_report_whole_and_is_one_line(tmp_path, t
     assert render_report([runs], out).problems == []
     before = _tree(out)
     filler = tiny_disk / "filler"
-    with open(filler, "wb") as fh:  # fill the disk, then leave less room than index.html needs
+    # fill the disk, then leave less room than index.html needs; unbuffered, so closing the file has
+    # nothing left to write (a buffered one re-raises the full disk at close, by how full it was)
+    with open(filler, "wb", buffering=0) as fh:
         try:
             while True:
                 fh.write(b"\0" * 2**16)
-                fh.flush()
         except OSError:
             pass
     os.truncate(filler, filler.stat().st_size - 400_000)
