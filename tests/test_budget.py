@@ -103,3 +103,16 @@ def test_docs_quote_the_stored_sweep_as_the_report_computes_it():
         cells = [f"{100 * r.first_success:.0f} [{100 * r.first_ci_low:.0f}, {100 * r.first_ci_high:.0f}] · "
                  f"{100 * r.coverage:.0f}% · {r.tokens:.0f}" for r in g.itertuples()]
         assert f"| {task.replace('-VLA-v0', '')} | " + " | ".join(cells) + " |" in doc, task
+
+
+def test_a_resumed_sweep_run_logs_what_this_call_ran_and_the_rows_already_there(tmp_path, monkeypatch):
+    """Each K's line is the stored comparisons' form (``comparison.summary_line``), named by its K."""
+    from memarena.reference import budget as sweep
+    from memarena.run.runner import RunSummary
+
+    monkeypatch.setattr(sweep, "run", lambda config: RunSummary(tmp_path / config.run_name, planned=40,
+                                                                already_done=40))
+    said = []
+    sweep.run_sweep("mikasa-long", ("A",), 20, (16,), tmp_path, log=said.append)
+    assert said == [f"retrieval k=16: 0/0 successes in the 0 episodes run now (0 errors, 0 infra; 40 already in "
+                    f"{tmp_path / 'ksweep-mikasa-long-retrieval-k16-n20'})"]

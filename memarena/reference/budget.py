@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from memarena.reference.comparison import summary_line
 from memarena.reference.mechanism import retrieval_coverage
 from memarena.report.budget import BUDGET_DIR, KS
 from memarena.report.comparison import RUN_COLUMNS, answer_changes
@@ -41,8 +42,7 @@ def run_sweep(suite: str, tasks: tuple[str, ...], episodes: int = 20, ks: tuple[
         s = run(RunConfig(suite=suite, tasks=tuple(tasks), episodes=episodes, output=Path(output), resume=True,
                           workers=workers, run_name=run_name(suite, k, episodes), policy="retrieval",
                           actor="reference", actor_options={"memory": "retrieval"}, memory_options={"k": int(k)}))
-        log(f"retrieval k={k}: {s.successes}/{s.counted} successes in the {s.ran} episodes run now "
-            f"({s.already_done} already in {s.run_dir})")
+        log(summary_line(f"retrieval k={k}", s))
         dirs.append(s.run_dir)
     return dirs
 

@@ -13,7 +13,7 @@ import pandas as pd
 from memarena.checkpoints import SHIPPED_MEMORIES, shipped_checkpoint
 from memarena.reference.probe import probe
 from memarena.report.comparison import COMPARISON_DIR, NO_READER, RUN_COLUMNS, answer_changes, label, load_stored
-from memarena.run.runner import RunConfig, run
+from memarena.run.runner import RunConfig, RunSummary, run
 
 # the ceiling's and the floor's rows share policy and actor: run_id makes the stored order one order
 RUN_ORDER = ["policy", "actor", "task", "episode_index", "run_id"]
@@ -69,11 +69,16 @@ def run_rows(labels: list[str], tasks: tuple[str, ...] = TASKS, episodes: int = 
             name += f"-{Path(checkpoints).name}"
         s = run(RunConfig(suite=suite, tasks=planned, episodes=episodes, output=Path(output),
                           resume=True, workers=workers, run_name=name, **c))
-        # a resumed run counts what this call ran; the rows already there are said apart
-        log(f"{label_}: {s.successes}/{s.counted} successes in the {s.ran} episodes run now ({s.errors} errors, "
-            f"{s.infra_errors} infra; {s.already_done} already in {s.run_dir})")
+        log(summary_line(label_, s))
         dirs.append(s.run_dir)
     return dirs
+
+
+def summary_line(name: str, s: RunSummary) -> str:
+    """One log line for a finished (or resumed) run of a stored comparison or sweep. The summary counts
+    what this call ran; the rows already there are said apart, so a finished run does not read as 0/0."""
+    return (f"{name}: {s.successes}/{s.counted} successes in the {s.ran} episodes run now ({s.errors} errors, "
+            f"{s.infra_errors} infra; {s.already_done} already in {s.run_dir})")
 
 
 def probe_rows(data: Path, suite: str = "mikasa", interfaces: tuple[str, ...] = INTERFACES,

@@ -8,8 +8,9 @@ Each recipe records the extra episodes it names (``EXTRA``, with ``memarena coll
 there yet, trains the native reader with ``memarena train`` (the documented command, one thread) on
 the shipped long training set and those into ``results/order-reader/<name>.pt``, and appends its
 held-out reads to ``experiments.csv``: per position and for the whole order
-(``memarena.reference.mechanism.order_reads``) on the 12 + 12 held-out SeqOfColors3/5-Long episodes of ``memarena/checkpoints/probe/mikasa-long/``, and
-the whole probe (every task) as ``memarena probe`` prints it.
+(``memarena.reference.mechanism.order_reads``) on the 12 + 12 held-out SeqOfColors3/5-Long episodes
+of ``memarena/checkpoints/probe/mikasa-long/``, and the whole probe (every task) as ``memarena probe``
+prints it.
 """
 
 from __future__ import annotations
