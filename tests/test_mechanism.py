@@ -177,3 +177,16 @@ def test_docs_quote_every_stored_order_reader_recipe():
         rc9 = g[(g["task"] == "RememberColor9-Long-VLA-v0") & (g["position"] == "probe")]["accuracy"].iloc[0]
         row = " | ".join(cells + [f"{100 * rc9:.0f}%"]) + " |"
         assert any(line.startswith(f"| `{recipe}`") and line.endswith(row) for line in doc.splitlines()), (recipe, row)
+
+
+def test_the_order_reader_script_refuses_an_unknown_recipe_before_it_records_or_trains():
+    """A misspelt recipe gets the known ones, with a suggestion, and exit status 2; one already measured
+    is said to be there and is not measured again."""
+    import subprocess
+    import sys
+
+    script = SHIPPED.parents[1] / "results" / "order-reader" / "experiments.py"
+    bad = subprocess.run([sys.executable, str(script), "positons-60"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "Did you mean 'positions-60'" in bad.stderr and bad.stdout == ""
+    done = subprocess.run([sys.executable, str(script), "cls-30"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout == "cls-30: already in experiments.csv (remove its rows to measure it again)\n"

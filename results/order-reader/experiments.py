@@ -85,6 +85,7 @@ def main(names: list[str]) -> None:
     done = set(pd.read_csv(out)["recipe"]) if out.exists() else set()
     for name in names or list(RECIPES):
         if name in done:
+            print(f"{name}: already in {out.name} (remove its rows to measure it again)", flush=True)
             continue
         table = run(name)
         table.to_csv(out, mode="a", header=not out.exists(), index=False)
@@ -92,4 +93,10 @@ def main(names: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    from memarena.errors import UnknownName
+
+    for given in sys.argv[1:]:
+        if given not in RECIPES:  # before anything records or trains
+            print(f"error: {UnknownName('recipe', given, RECIPES)}", file=sys.stderr)
+            sys.exit(UnknownName.exit_code)
     main(sys.argv[1:])
