@@ -536,6 +536,7 @@ def test_collect_arguments_out_of_range_are_one_line_errors_and_nothing_is_recor
         ([*collect, "--episodes", "1", "--motion", "oracle=abc", "--output", str(tmp_path / "a")], "must be a number"),
         ([*collect, "--episodes", "1", "--motion", "orcale=1", "--output", str(tmp_path / "a")], "Did you mean 'oracle'"),
         ([*collect, "--episodes", "1", "--seed-start", "-5", "--output", str(tmp_path / "a")], "--seed-start must be"),
+        ([*collect, "--episodes", "1", "--cover", "-1", "--output", str(tmp_path / "a")], "--cover must be a whole number"),
     ]
     for args, message in cases:
         res = cli(*args)

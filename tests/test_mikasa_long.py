@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ from sims import needs_mikasa
 
 from memarena.episode import EpisodeKey
 from memarena.reference.latents import ANSWER_KEYS, latent_for
-from memarena.registry import SUITES
+from memarena.registry import SUITES, load_object
 
 SEQ, BUNCH, RC = "SeqOfColors3-Long-VLA-v0", "BunchOfColors3-Long-VLA-v0", "RememberColor3-Long-VLA-v0"
 
@@ -302,6 +303,62 @@ def test_training_names_the_answers_its_recordings_never_hold_and_the_shipped_lo
         ep = load_episode(f)
         seen.setdefault(ep["meta"]["task"], []).append(np.asarray(ep["latent"][-1]))
     assert label_gaps(seen) == {"RememberColor9-Long-VLA-v0": [6]}
+
+
+def test_cover_takes_later_seeds_in_order_until_every_answer_is_shown_often_enough():
+    from memarena.reference.collect import cover_seeds
+
+    colours = {0: 0, 1: 0, 2: 1, 3: 0, 4: 2, 5: 1, 6: 2, 7: 1}
+    assert cover_seeds(colours.get, 0, 2, 3, 1) == [2, 4]  # the block shows 0 twice; 2 and 4 bring 1 and 2
+    assert cover_seeds(colours.get, 0, 2, 3, 2) == [2, 4, 5, 6]  # 3 (a third 0) is passed over
+    assert cover_seeds(colours.get, 0, 8, 3, 2) == []  # the block already shows each answer twice
+    sets = {0: [0, 1], 1: [0, 1], 2: [1, 2], 3: [0, 2]}
+    assert cover_seeds(sets.get, 0, 2, 3, 2) == [2, 3]  # a set counts once for each colour it holds
+    said: list[str] = []
+    assert cover_seeds(lambda seed: 0, 0, 1, 2, 1, scan=5, log=said.append) == []
+    assert said == ["warning: answers [1] are shown by fewer than 1 episodes after 6 seeds"]
+
+
+@needs_mikasa
+def test_collect_cover_records_the_seeds_that_show_an_answer_the_training_set_misses(tmp_path):
+    """The shipped RememberColor9-Long training set (seeds 10000-10029) never shows colour 6. The
+    answer read at reset is the recorded one, so ``--cover`` finds the seeds that show it without
+    recording the others, records them beside the block, and a second call records nothing."""
+    import shutil
+
+    from memarena.checkpoints import checkpoint_dir
+    from memarena.reference.collect import answer_at_reset, collect, cover_seeds, episode_files, load_episode
+    from memarena.reference.train import label_gaps
+
+    task = "RememberColor9-Long-VLA-v0"
+    shipped = episode_files(checkpoint_dir() / "train" / "mikasa-long", [task])
+    spec = SUITES.get("mikasa-long")
+    adapter = load_object(spec.adapter)(spec, **spec.adapter_options)
+    try:
+        adapter.make(task)
+        for f in shipped:
+            meta = load_episode(f)["meta"]
+            got = answer_at_reset(adapter, "mikasa-long", task, meta["episode_index"], meta["seed"])
+            assert int(got) == int(load_episode(f)["latent"][0])
+        answer = lambda seed: answer_at_reset(adapter, "mikasa-long", task, seed - 10_000, seed)  # noqa: E731
+        assert cover_seeds(answer, 10_000, 30, 9, 3) == [10030, 10035, 10045, 10046, 10067]
+    finally:
+        adapter.close()
+    for f in shipped:
+        shutil.copy(f, tmp_path / f.name)
+    said: list[str] = []
+    files = collect("mikasa-long", [task], 30, tmp_path, compact=True, cover=1, log=said.append)
+    assert len(files) == 31 and files[-1].name == f"{task}__00030__10030.npz"
+    added = load_episode(files[-1])
+    assert (added["latent"] == 6).all() and added["meta"]["seed"] == 10030
+    # the stored covered set's episode of that seed (results/answer-cover/extra/) is this recording
+    stored = load_episode(Path(__file__).resolve().parents[1] / "results/answer-cover/extra/train" / files[-1].name)
+    assert stored["meta"] == added["meta"] and all(np.array_equal(stored[k], added[k]) for k in added if k != "meta")
+    assert label_gaps({task: [load_episode(f)["latent"][0] for f in files]}) == {}
+    assert f"{task}: 1 more seeds so that every answer is in >= 1 episodes (10030)" in said
+    said.clear()
+    assert collect("mikasa-long", [task], 30, tmp_path, compact=True, cover=1, log=said.append) == files
+    assert not [m for m in said if "steps, success=" in m]  # nothing recorded again
 
 
 def test_train_warns_of_an_answer_its_recordings_never_hold(tmp_path):

@@ -28,6 +28,8 @@ def collect(
     motion: Optional[str] = typer.Option(None, "--motion", help="Mix as NAME=P,... of oracle, noisy, random (default oracle=0.5,noisy=0.3,random=0.2)."),
     compact: bool = typer.Option(False, "--compact", help="Store each episode's compact copy (history at the reader's 64x64 input, "
                                                          "no current camera: ~2% of the size; trains and probes identically)."),
+    cover: int = typer.Option(0, "--cover", help="Then record further seeds (read at reset, in order) until every answer "
+                                                   "of the task's memory query is shown by at least N episodes."),
     plugin: list[str] = PluginOpt,
 ) -> None:
     """Record episodes (frames, proprio, privileged latents) with oracle and perturbed motion."""
@@ -40,7 +42,7 @@ def collect(
     torch.set_num_threads(1)
     mix = parse_motion(motion) if motion else None
     files = run_collect(suite, _tasks(tasks), episodes, output, seed_start if seed_start is not None else TRAIN_SEED_START,
-                        mix, log=lambda m: out.print(m, markup=False, highlight=False), compact=compact)
+                        mix, log=lambda m: out.print(m, markup=False, highlight=False), compact=compact, cover=cover)
     out.print(f"{len(files)} episodes in {output}")
 
 

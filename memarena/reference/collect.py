@@ -18,7 +18,8 @@ Motion (per episode, drawn from the key): ``oracle`` (the suite's privileged ora
 proportions ``motion_mix`` — so a reader sees the cue with the arm in many poses, not only the
 oracle's. Episodes end at the suite's success rule (success-once ends them) or the step limit, as in
 a run. Seeds are ``seed_start + i`` (default: far from the protocol's seeds, so evaluation episodes
-stay held out).
+stay held out); with ``cover``, also the later seeds that show an answer the block shows too seldom
+(:func:`cover_seeds`), each under its own index ``seed - seed_start``.
 """
 
 from __future__ import annotations
@@ -179,13 +180,18 @@ def _check_collect_args(episodes: int, seed_start: int, output: Path) -> None:
 
 
 def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, seed_start: int = TRAIN_SEED_START,
-            motion_mix: Mapping[str, float] | None = None, log=print, compact: bool = False) -> list[Path]:
+            motion_mix: Mapping[str, float] | None = None, log=print, compact: bool = False, cover: int = 0) -> list[Path]:
     """Records ``episodes`` episodes of each task into ``output``; skips files already there (resumable).
     ``compact`` writes each episode's compact copy (:func:`compact_arrays`) instead of the full recording.
-    Every argument is checked before the simulator starts or ``output`` is made."""
+    ``cover`` > 0 then records, per task, the further seeds :func:`cover_seeds` picks so that every
+    answer of its memory query is shown by at least ``cover`` episodes (a reader never trained on an
+    answer reads it as another). Every argument is checked before the simulator starts or ``output``
+    is made."""
     spec = SUITES.get(suite)
     output = Path(output)
     _check_collect_args(episodes, seed_start, output)
+    if isinstance(cover, bool) or not isinstance(cover, int) or cover < 0:
+        raise UsageError(f"--cover must be a whole number >= 0 (episodes that show each answer), got {cover!r}")
     mix = check_motion_mix(motion_mix) if motion_mix is not None else dict(MOTION_MIX)
     names = tasks or [t.name for t in spec.card.tasks if has_latent(t.name)]
     for task in names:
@@ -201,11 +207,23 @@ def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, se
         for task in names:
             max_steps = spec.card.task(task).max_steps
             keys = [EpisodeKey(spec.name, task, i, seed_start + i) for i in range(episodes)]
+            made = False
+            if cover and latent_for(task).kind != "continuous":
+                adapter.make(task)
+                made = True
+                extra = cover_seeds(lambda seed: answer_at_reset(adapter, spec.name, task, seed - seed_start, seed),
+                                    seed_start, episodes, latent_for(task).n, cover, log=log)
+                keys += [EpisodeKey(spec.name, task, seed - seed_start, seed) for seed in extra]
+                log(f"{task}: {len(extra)} more seeds so that every answer is in >= {cover} episodes"
+                    + (f" ({', '.join(map(str, extra))})" if extra else ""))
+            elif cover:
+                log(f"{task}: its answer is continuous; --cover has no classes to cover")
             todo = [k for k in keys if not (output / f"{k.id}.npz").exists()]
             written += [output / f"{k.id}.npz" for k in keys if k not in todo]
             if not todo:
                 continue
-            adapter.make(task)
+            if not made:
+                adapter.make(task)
             for key in todo:
                 t0 = time.perf_counter()
                 motion = _motion(key, mix)
@@ -223,6 +241,50 @@ def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, se
     finally:
         adapter.close()
     return written
+
+
+def answer_at_reset(adapter: Any, suite: str, task: str, index: int, seed: int) -> np.ndarray:
+    """The answer of ``task``'s memory query for one seed, read from the privileged state at reset
+    (nothing rendered where the adapter renders on demand): what the episode's recorded ``latent``
+    holds, for the cost of a reset. ``adapter`` has made ``task``."""
+    key = EpisodeKey(suite, task, index, seed)
+    frames, _ = adapter.reset(key, render=RENDER_NONE) if getattr(adapter, "renders_on_demand", False) else adapter.reset(key)
+    return latent_for(task).value(frames[-1].privileged)
+
+
+COVER_SCAN = 10_000  # seeds looked at beyond the block before --cover gives up on an answer
+
+
+def cover_seeds(answer, seed_start: int, episodes: int, n: int, cover: int, scan: int = COVER_SCAN,
+                log=print) -> list[int]:
+    """Seeds after the block ``seed_start .. seed_start + episodes - 1`` to record so that each of
+    the ``n`` answers is shown by at least ``cover`` episodes: ``answer(seed)`` gives a seed's answer
+    (a class, or the classes of a set or sequence); the block's answers are counted, then later
+    seeds are taken, in order, while they show an answer still short of ``cover``. The same
+    arguments pick the same seeds, so a covered collection resumes like any other. Answers still
+    short after ``scan`` seeds (an answer the task never draws) are named in a warning."""
+    counts = np.zeros(n, np.int64)
+
+    def shown(seed: int) -> set[int]:
+        return {int(v) for v in np.asarray(answer(seed)).reshape(-1) if 0 <= int(v) < n}
+
+    for seed in range(seed_start, seed_start + episodes):
+        for c in shown(seed):
+            counts[c] += 1
+    picks: list[int] = []
+    last = min(seed_start + episodes + scan, MAX_SEED + 1)
+    for seed in range(seed_start + episodes, last):
+        if (counts >= cover).all():
+            break
+        classes = shown(seed)
+        if any(counts[c] < cover for c in classes):
+            picks.append(seed)
+            for c in classes:
+                counts[c] += 1
+    short = [c for c in range(n) if counts[c] < cover]
+    if short:
+        log(f"warning: answers {short} are shown by fewer than {cover} episodes after {last - seed_start} seeds")
+    return picks
 
 
 # the arrays every recorded episode holds (see the module docstring), and what its meta must say

@@ -602,7 +602,8 @@ def train(memory_name: str, data: Path | list[Path], output: Path, suite: str = 
     n_masked = sum(len(v) - 1 for v in variants)
     for task, missing in label_gaps(seen).items():
         log(f"{memory_name}: warning: {task}: {latent_for(task).name} {', '.join(map(str, missing))} never appears in "
-            f"its {len(seen[task])} recorded episodes, so the reader cannot learn to read it; record more episodes")
+            f"its {len(seen[task])} recorded episodes, so the reader cannot learn to read it; record the seeds that "
+            f"show it with `memarena collect --cover N` (docs/reference.md)")
     if any(it is not None and it.sym_ids is not None for it in variants[0][0].items):
         rcfg = replace(rcfg, symbolic_elements=True)  # a symbolic store's integer lists as classes
     reader = seeded_reader(rcfg, cfg.seed)  # seeded on its own: made here or earlier, the same weights
