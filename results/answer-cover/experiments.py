@@ -1,5 +1,6 @@
 """RememberColor9-Long with a training set that shows every answer (docs/reference.md, "Every answer
-in the training set"). Resumable: recordings, trainings and runs already there are kept.
+in the training set"). Resumable: recordings, trainings, ``probe.csv`` and runs already there are
+kept (remove ``probe.csv`` to probe again).
 
     python results/answer-cover/experiments.py    # from the repository's root
 
@@ -8,8 +9,9 @@ task) never shows RememberColor9-Long's colour 6, and its held-out probe set sho
 nor 6 (and colours 0, 5 and 7 once each). This script
 
 1. copies both sets under ``data/cover/`` and adds, with ``memarena collect --cover``, the seeds that
-   show each answer at least 3 times (training) and twice (probe): 6 training and 8 probe episodes,
-   kept in ``extra/`` (copied in first, so the collection finds them there and records nothing);
+   show each answer at least 3 times (training) and twice (probe): 6 training and 10 probe episodes
+   (7 of them RememberColor9-Long), kept in ``extra/`` (copied in first, so the collection finds
+   them there and records nothing);
 2. trains native, retrieval, compression and symbolic-gt (the interfaces whose shipped readers read
    the other colours; the recurrent state's and the current frame's read none) on the covered
    training set with the shipped readers' command (1050 steps, seed 0, one thread) into
