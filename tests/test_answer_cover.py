@@ -21,6 +21,7 @@ from sims import needs_mikasa
 
 from memarena.checkpoints import checkpoint_dir
 from memarena.reference.collect import episode_files, load_episode
+from memarena.reference.latents import latent_for
 from memarena.reference.train import label_gaps
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,8 +54,7 @@ def test_the_extra_episodes_close_the_shipped_sets_gaps():
     # every answer in at least 3 covered training episodes (--cover 3) and 2 covered probe episodes (--cover 2)
     for files, cover in ((train + extra_train, 3), (probe + extra_probe, 2)):
         for task, values in answers(files).items():
-            n = 3 if task.startswith("RememberColor3") else 5 if task.startswith("RememberColor5") else 9
-            counts = np.zeros(n, int)
+            counts = np.zeros(latent_for(task).n, int)
             for v in values:
                 counts[sorted({int(c) for c in np.reshape(v, -1)})] += 1
             assert (counts >= cover).all(), (task, counts)
@@ -93,18 +93,14 @@ def test_the_stored_probe_rows_are_what_the_stored_readers_read(memory):
 def test_the_stored_runs_ran_the_stored_readers_on_every_protocol_episode():
     runs = pd.read_csv(HERE / "runs.csv")
     assert (runs["status"] == "ok").all() and (runs["task"] == TASK).all()
-    ran = runs.assign(memory=runs.apply(experiments_label, axis=1))
+    from memarena.report.comparison import label
+
+    ran = runs.assign(memory=runs.apply(label, axis=1))
     for memory in experiments().MEMORIES:
         mine = ran[ran["memory"] == memory]
         assert sorted(mine["episode_index"]) == list(range(20)), memory
         sha = hashlib.sha256((HERE / f"mikasa-long-{memory}.pt").read_bytes()).hexdigest()
         assert set(mine["checkpoint_sha256"]) == {sha}, memory
-
-
-def experiments_label(row) -> str:
-    from memarena.report.comparison import label
-
-    return label(row)
 
 
 def test_the_docs_table_is_the_stored_rows():

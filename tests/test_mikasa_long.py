@@ -337,9 +337,9 @@ def test_collect_cover_records_the_seeds_that_show_an_answer_the_training_set_mi
     try:
         adapter.make(task)
         for f in shipped:
-            meta = load_episode(f)["meta"]
-            got = answer_at_reset(adapter, "mikasa-long", task, meta["episode_index"], meta["seed"])
-            assert int(got) == int(load_episode(f)["latent"][0])
+            ep = load_episode(f)
+            got = answer_at_reset(adapter, "mikasa-long", task, ep["meta"]["episode_index"], ep["meta"]["seed"])
+            assert int(got) == int(ep["latent"][0])
         answer = lambda seed: answer_at_reset(adapter, "mikasa-long", task, seed - 10_000, seed)  # noqa: E731
         assert cover_seeds(answer, 10_000, 30, 9, 3) == [10030, 10035, 10045, 10046, 10067]
     finally:

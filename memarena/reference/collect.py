@@ -208,11 +208,12 @@ def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, se
             max_steps = spec.card.task(task).max_steps
             keys = [EpisodeKey(spec.name, task, i, seed_start + i) for i in range(episodes)]
             made = False
-            if cover and latent_for(task).kind != "continuous":
+            query = latent_for(task)
+            if cover and query.kind != "continuous":
                 adapter.make(task)
                 made = True
                 extra = cover_seeds(lambda seed: answer_at_reset(adapter, spec.name, task, seed - seed_start, seed),
-                                    seed_start, episodes, latent_for(task).n, cover, log=log)
+                                    seed_start, episodes, query.n, cover, log=log)
                 keys += [EpisodeKey(spec.name, task, seed - seed_start, seed) for seed in extra]
                 log(f"{task}: {len(extra)} more seeds so that every answer is in >= {cover} episodes"
                     + (f" ({', '.join(map(str, extra))})" if extra else ""))

@@ -105,22 +105,22 @@ def side_by_side(runs: pd.DataFrame) -> pd.DataFrame:
     """First-answer success on the 20 protocol episodes, the stored comparison's shipped readers beside
     the covered ones; of the three episodes whose answer the shipped training set never shows
     (``SIX``), how many each solves on its first answer and how often its answer changed in them."""
-    from memarena.report.comparison import comparison_table, label
+    from memarena.report.comparison import _first_answer, comparison_table, label
 
     stored = pd.read_csv(ROOT / "results/comparison-long/runs.csv")
     stored = stored[(stored["task"] == TASK) & stored["policy"].isin(MEMORIES + ("symbolic",))]
     rows = []
     for reader, table in (("shipped", stored), ("covered", runs)):
         summary = comparison_table(table)
-        first = table.assign(interface=table.apply(label, axis=1),
-                             first=table["success"].astype(bool) & (table["answer_changes"] == 0))
+        labelled = table.assign(interface=table.apply(label, axis=1))
         for _, r in summary[summary["task"] != "mean"].iterrows():
-            mine = first[first["interface"] == r["interface"]]
+            mine = labelled[labelled["interface"] == r["interface"]]
+            six = mine["episode_index"].isin(SIX)
             rows.append({"interface": r["interface"], "reader": reader, "n": int(r["n"]),
                          "first_success": r["first_success"], "first_ci": f"[{r['first_ci_low']:.0%}, {r['first_ci_high']:.0%}]",
-                         "colour_6_solved": int(mine[mine["episode_index"].isin(SIX)]["first"].sum()),
-                         "colour_6_answer_changes": int(mine[mine["episode_index"].isin(SIX)]["answer_changes"].sum()),
-                         "others_solved": int(mine[~mine["episode_index"].isin(SIX)]["first"].sum())})
+                         "colour_6_solved": _first_answer(mine[six])["first_successes"],
+                         "colour_6_answer_changes": int(mine[six]["answer_changes"].sum()),
+                         "others_solved": _first_answer(mine[~six])["first_successes"]})
     return pd.DataFrame(rows).sort_values(["interface", "reader"], ascending=[True, False])
 
 
