@@ -116,3 +116,23 @@ def test_a_resumed_sweep_run_logs_what_this_call_ran_and_the_rows_already_there(
     sweep.run_sweep("mikasa-long", ("A",), 20, (16,), tmp_path, log=said.append)
     assert said == [f"retrieval k=16: 0/0 successes in the 0 episodes run now (0 errors, 0 infra; 40 already in "
                     f"{tmp_path / 'ksweep-mikasa-long-retrieval-k16-n20'})"]
+
+
+def test_a_folder_holding_a_retrained_retrieval_reader_is_swept_under_its_own_run_names(tmp_path, monkeypatch):
+    """``checkpoints=DIR`` sweeps the reader of the shipped name in DIR, under run names that end with
+    DIR's name (as the comparison's ``run_rows``), so its rows never resume into the shipped reader's."""
+    from memarena.reference import budget as sweep
+    from memarena.run.runner import RunSummary
+
+    configs = []
+    monkeypatch.setattr(sweep, "run", lambda config: configs.append(config) or RunSummary(tmp_path, planned=0))
+    sweep.run_sweep("mikasa-late", ("A",), 20, (16, 32), tmp_path, log=lambda m: None, checkpoints=tmp_path / "cover")
+    assert [c.run_name for c in configs] == ["ksweep-mikasa-late-retrieval-k16-n20-cover",
+                                             "ksweep-mikasa-late-retrieval-k32-n20-cover"]
+    # mikasa-late runs the mikasa-long readers: the file is named by the suite they were trained on
+    assert {c.actor_options["checkpoint"] for c in configs} == {str(tmp_path / "cover" / "mikasa-long-retrieval.pt")}
+    assert [c.memory_options for c in configs] == [{"k": 16}, {"k": 32}]
+    configs.clear()
+    sweep.run_sweep("mikasa-late", ("A",), 20, (16,), tmp_path, log=lambda m: None)
+    assert configs[0].run_name == "ksweep-mikasa-late-retrieval-k16-n20"
+    assert configs[0].actor_options == {"memory": "retrieval"}

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from memarena.checkpoints import shipped_checkpoint
 from memarena.reference.comparison import summary_line
 from memarena.reference.mechanism import retrieval_coverage
 from memarena.report.budget import BUDGET_DIR, KS
@@ -30,18 +31,23 @@ from memarena.run.runner import RunConfig, run
 SWEPT = tuple(k for k in KS if k != 8)  # K = 8 is the comparison's own retrieval row
 
 
-def run_name(suite: str, k: int, episodes: int) -> str:
-    return f"ksweep-{suite}-retrieval-k{k}-n{episodes}"
+def run_name(suite: str, k: int, episodes: int, checkpoints: Path | None = None) -> str:
+    return f"ksweep-{suite}-retrieval-k{k}-n{episodes}" + (f"-{Path(checkpoints).name}" if checkpoints else "")
 
 
 def run_sweep(suite: str, tasks: tuple[str, ...], episodes: int = 20, ks: tuple[int, ...] = SWEPT,
-              output: Path = Path("results/runs"), workers: int | str = "auto", log=print) -> list[Path]:
-    """Runs (or resumes) the shipped retrieval reader through ``k`` picks on ``tasks``, one run per K."""
+              output: Path = Path("results/runs"), workers: int | str = "auto", log=print,
+              checkpoints: Path | None = None) -> list[Path]:
+    """Runs (or resumes) the shipped retrieval reader through ``k`` picks on ``tasks``, one run per K.
+    With ``checkpoints`` (a folder of readers named as the shipped ones), the reader there, under run
+    names that end with the folder's name, as :func:`memarena.reference.comparison.run_rows` does."""
+    reader = {} if checkpoints is None else {"checkpoint": str(shipped_checkpoint(suite, "retrieval", checkpoints))}
     dirs = []
     for k in ks:
         s = run(RunConfig(suite=suite, tasks=tuple(tasks), episodes=episodes, output=Path(output), resume=True,
-                          workers=workers, run_name=run_name(suite, k, episodes), policy="retrieval",
-                          actor="reference", actor_options={"memory": "retrieval"}, memory_options={"k": int(k)}))
+                          workers=workers, run_name=run_name(suite, k, episodes, checkpoints), policy="retrieval",
+                          actor="reference", actor_options={"memory": "retrieval"} | reader,
+                          memory_options={"k": int(k)}))
         log(summary_line(f"retrieval k={k}", s))
         dirs.append(s.run_dir)
     return dirs
@@ -76,9 +82,11 @@ def store(run_dirs: list[Path], cover: pd.DataFrame, directory: Path = BUDGET_DI
 
 def reproduce(tasks: dict[str, tuple[str, ...]], probe_data: dict[str, Path], episodes: int = 20,
               ks: tuple[int, ...] = SWEPT, output: Path = Path("results/runs"), directory: Path = BUDGET_DIR,
-              log=print) -> None:
+              log=print, checkpoints: Path | None = None) -> None:
     """Runs (or resumes) the sweep on ``tasks`` (``{suite: tasks}``), measures the coverage of every K on
-    ``probe_data`` (``{suite: held-out folder}``) and writes the stored form under ``directory``."""
-    dirs = [d for suite, names in tasks.items() for d in run_sweep(suite, names, episodes, ks, output, log=log)]
+    ``probe_data`` (``{suite: held-out folder}``) and writes the stored form under ``directory``.
+    ``checkpoints``: a folder holding a retrieval reader not shipped yet (:func:`run_sweep`)."""
+    dirs = [d for suite, names in tasks.items()
+            for d in run_sweep(suite, names, episodes, ks, output, log=log, checkpoints=checkpoints)]
     store(dirs, coverage(probe_data), directory)
     log(f"wrote {directory}")
