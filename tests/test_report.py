@@ -634,3 +634,22 @@ def test_the_stored_short_comparison_scores_remembercolor_on_first_answers_and_l
     score = comparison.memory_score(table, checks.reset_index()).set_index("interface")
     assert "oracle" not in score.index  # it records no answers, so it has no first-answer score
     assert score.loc["current", ["successes", "n"]].tolist() == [3, 30]
+
+
+def test_the_docs_long_comparison_tables_are_the_stored_rows():
+    """docs/reference.md's two tables of the long-horizon comparison (first answers; closed-loop
+    success / probe accuracy) are what the stored rows and probes give, cell for cell."""
+    from memarena.report import comparison
+
+    table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_LONG_DIR)).set_index(["interface", "task"])
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "reference.md").read_text()
+    section = doc.split("### The long-horizon comparison on all seven card tasks")[1].split("\n### ")[0]
+    tasks = list(LONG_TASKS)
+    pct = lambda x: f"{100 * x:.0f}"  # noqa: E731
+    for iface in ("ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"):
+        first = [f"{pct(r['first_success'])} [{pct(r['first_ci_low'])}, {pct(r['first_ci_high'])}]"
+                 for r in (table.loc[(iface, t)] for t in tasks)]
+        assert f"| {iface} | " + " | ".join(first) + " |" in section, iface
+        probed = [f"{pct(r['success'])} / " + ("–" if pd.isna(r["probe_accuracy"]) else pct(r["probe_accuracy"]))
+                  for r in (table.loc[(iface, t)] for t in tasks)]
+        assert f"| {iface} | " + " | ".join(probed) + " |" in section, iface
