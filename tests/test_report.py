@@ -637,11 +637,13 @@ def test_the_stored_short_comparison_scores_remembercolor_on_first_answers_and_l
 
 
 def test_the_docs_long_comparison_tables_are_the_stored_rows():
-    """docs/reference.md's two tables of the long-horizon comparison (first answers; closed-loop
-    success / probe accuracy) are what the stored rows and probes give, cell for cell."""
+    """docs/reference.md's tables of the long-horizon comparison (first answers; closed-loop success /
+    probe accuracy) are what the stored rows and probes give, cell for cell, and its tasks-that-count,
+    memory-score and intervention tables are the report's, verbatim."""
     from memarena.report import comparison
 
-    table = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_LONG_DIR)).set_index(["interface", "task"])
+    stored = comparison.comparison_table(*comparison.load_stored(comparison.COMPARISON_LONG_DIR))
+    table = stored.set_index(["interface", "task"])
     doc = (Path(__file__).resolve().parents[1] / "docs" / "reference.md").read_text()
     section = doc.split("### The long-horizon comparison on all seven card tasks")[1].split("\n### ")[0]
     tasks = list(LONG_TASKS)
@@ -653,3 +655,5 @@ def test_the_docs_long_comparison_tables_are_the_stored_rows():
         probed = [f"{pct(r['success'])} / " + ("–" if pd.isna(r["probe_accuracy"]) else pct(r["probe_accuracy"]))
                   for r in (table.loc[(iface, t)] for t in tasks)]
         assert f"| {iface} | " + " | ".join(probed) + " |" in section, iface
+    assert comparison.checks_markdown(stored) in section
+    assert comparison.interventions_markdown(stored) in section
