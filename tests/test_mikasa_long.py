@@ -316,7 +316,7 @@ def test_cover_takes_later_seeds_in_order_until_every_answer_is_shown_often_enou
     assert cover_seeds(sets.get, 0, 2, 3, 2) == [2, 3]  # a set counts once for each colour it holds
     said: list[str] = []
     assert cover_seeds(lambda seed: 0, 0, 1, 2, 1, scan=5, log=said.append) == []
-    assert said == ["warning: answers [1] are shown by fewer than 1 episodes after 6 seeds"]
+    assert said == ["warning: answers [1] are shown by fewer than 1 episode after 6 seeds"]
 
 
 @needs_mikasa
@@ -355,7 +355,7 @@ def test_collect_cover_records_the_seeds_that_show_an_answer_the_training_set_mi
     stored = load_episode(Path(__file__).resolve().parents[1] / "results/answer-cover/extra/train" / files[-1].name)
     assert stored["meta"] == added["meta"] and all(np.array_equal(stored[k], added[k]) for k in added if k != "meta")
     assert label_gaps({task: [load_episode(f)["latent"][0] for f in files]}) == {}
-    assert f"{task}: 1 more seeds so that every answer is in >= 1 episodes (10030)" in said
+    assert f"{task}: 1 more seed, so that every answer is shown by at least 1 episode (10030)" in said
     said.clear()
     assert collect("mikasa-long", [task], 30, tmp_path, compact=True, cover=1, log=said.append) == files
     assert not [m for m in said if "steps, success=" in m]  # nothing recorded again

@@ -215,8 +215,8 @@ def collect(suite: str, tasks: list[str] | None, episodes: int, output: Path, se
                 extra = cover_seeds(lambda seed: answer_at_reset(adapter, spec.name, task, seed - seed_start, seed),
                                     seed_start, episodes, query.n, cover, log=log)
                 keys += [EpisodeKey(spec.name, task, seed - seed_start, seed) for seed in extra]
-                log(f"{task}: {len(extra)} more seeds so that every answer is in >= {cover} episodes"
-                    + (f" ({', '.join(map(str, extra))})" if extra else ""))
+                log(f"{task}: {_count(len(extra), 'more seed')}, so that every answer is shown by at least "
+                    f"{_count(cover, 'episode')}" + (f" ({', '.join(map(str, extra))})" if extra else ""))
             elif cover:
                 log(f"{task}: its answer is continuous; --cover has no classes to cover")
             todo = [k for k in keys if not (output / f"{k.id}.npz").exists()]
@@ -256,6 +256,10 @@ def answer_at_reset(adapter: Any, suite: str, task: str, index: int, seed: int) 
 COVER_SCAN = 10_000  # seeds looked at beyond the block before --cover gives up on an answer
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def cover_seeds(answer, seed_start: int, episodes: int, n: int, cover: int, scan: int = COVER_SCAN,
                 log=print) -> list[int]:
     """Seeds after the block ``seed_start .. seed_start + episodes - 1`` to record so that each of
@@ -284,7 +288,8 @@ def cover_seeds(answer, seed_start: int, episodes: int, n: int, cover: int, scan
                 counts[c] += 1
     short = [c for c in range(n) if counts[c] < cover]
     if short:
-        log(f"warning: answers {short} are shown by fewer than {cover} episodes after {last - seed_start} seeds")
+        log(f"warning: answers {short} are shown by fewer than {_count(cover, 'episode')} after "
+            f"{_count(last - seed_start, 'seed')}")
     return picks
 
 
