@@ -646,14 +646,12 @@ def test_the_docs_long_comparison_tables_are_the_stored_rows():
     table = stored.set_index(["interface", "task"])
     doc = (Path(__file__).resolve().parents[1] / "docs" / "reference.md").read_text()
     section = doc.split("### The long-horizon comparison on all seven card tasks")[1].split("\n### ")[0]
-    tasks = list(LONG_TASKS)
-    pct = lambda x: f"{100 * x:.0f}"  # noqa: E731
+    pct = comparison._pct  # the report's percentage ("–" where there is none)
     for iface in ("ceiling", "native", "retrieval", "compression", "recurrent", "symbolic-gt", "current"):
-        first = [f"{pct(r['first_success'])} [{pct(r['first_ci_low'])}, {pct(r['first_ci_high'])}]"
-                 for r in (table.loc[(iface, t)] for t in tasks)]
+        cells = [table.loc[(iface, t)] for t in LONG_TASKS]
+        first = [f"{pct(r['first_success'])} [{pct(r['first_ci_low'])}, {pct(r['first_ci_high'])}]" for r in cells]
         assert f"| {iface} | " + " | ".join(first) + " |" in section, iface
-        probed = [f"{pct(r['success'])} / " + ("–" if pd.isna(r["probe_accuracy"]) else pct(r["probe_accuracy"]))
-                  for r in (table.loc[(iface, t)] for t in tasks)]
+        probed = [f"{pct(r['success'])} / {pct(r['probe_accuracy'])}" for r in cells]
         assert f"| {iface} | " + " | ".join(probed) + " |" in section, iface
     assert comparison.checks_markdown(stored) in section
     assert comparison.interventions_markdown(stored) in section
